@@ -1,0 +1,589 @@
+"""``ElmoDrive``: one ELMO SimplIQ drive over a serial transport.
+
+The transport is opened with ``serial.serial_for_url``: a real port (``/dev/ttyUSB0``, ``COM3``), a pty path,
+or any registered pyserial URL scheme (the simulator registers ``elmosim://``). One lock per drive
+serialises transactions, so two drives on two ports can be used from two threads at once.
+
+Rules kept here:
+- every transaction is one line written, then the replies read until each command has its ``;``;
+- with echo on, the echo must match what was sent (else ``ElmoProtocolError``);
+- an error reply makes the driver query ``EC`` and raise ``ElmoError(code, meaning, command)``;
+- only idempotent queries (and ``MO=0``) are retried after a timeout or garbled reply; motion commands
+  (BG, PA, PR, MO=1, JV, SV, ...) are never re-sent blindly;
+- leaving the context manager stops the motor and turns it off, whatever happened before.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Mapping, Sequence
+
+import serial
+
+from drivers.clock import Clock, RealClock
+from drivers.elmo import codes
+from drivers.elmo.errors import (
+    ElmoConnectionError,
+    ElmoError,
+    ElmoException,
+    ElmoProtocolError,
+    ElmoTimeout,
+)
+from drivers.elmo.protocol import (
+    Command,
+    ProtocolViolation,
+    Reply,
+    ReplyParser,
+    Value,
+    encode_line,
+    parse_value,
+)
+
+DEFAULT_BAUD = 57600
+PROBE_BAUDS = (57600, 115200, 19200, 38400, 9600)
+# After a final reply that may be the error byte of a '<err>;?' reply, wait this many byte times for the '?'.
+SEMIQ_GRACE_BYTES = 3
+
+
+@dataclass(frozen=True)
+class Sample:
+    """Values of one batched read, all from the same instant of the drive.
+
+    ``t_write_ns``/``t_done_ns`` bracket the transaction on the host clock; the drive sampled the values
+    in between (after the line's last terminator reached it).
+    """
+
+    values: Mapping[str, Value]
+    t_write_ns: int
+    t_done_ns: int
+
+    def __getitem__(self, key: str) -> Value:
+        return self.values[key]
+
+
+@dataclass(frozen=True)
+class Identity:
+    firmware: str
+    serial_number: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class ProbeResult:
+    port: str
+    baud: int
+    firmware: str
+
+
+@dataclass
+class DriveStats:
+    transactions: int = 0
+    retries: int = 0
+    timeouts: int = 0
+    protocol_errors: int = 0
+    drive_errors: int = 0
+    bytes_written: int = 0
+    bytes_read: int = 0
+
+
+def _name(key: Command) -> str:
+    return key.mnemonic if key.index is None else f"{key.mnemonic}[{key.index}]"
+
+
+def _as_command(item: str | Command) -> Command:
+    if isinstance(item, Command):
+        return item
+    text = item.strip().upper()
+    if "[" in text:
+        mn, rest = text.split("[", 1)
+        return Command(mn, int(rest.rstrip("]")))
+    return Command(text)
+
+
+class ElmoDrive:
+    """A SimplIQ drive (Whistle, Harmonica, ...) on one serial port.
+
+    ``ElmoDrive("/dev/ttyUSB0")``, ``ElmoDrive("elmosim://rig/1")`` or ``ElmoDrive(port=serial_obj)``.
+    """
+
+    def __init__(
+        self,
+        url: str | None = None,
+        *,
+        baudrate: int = DEFAULT_BAUD,
+        timeout_s: float = 0.2,
+        echo: bool = True,
+        retries: int = 2,
+        clock: Clock | None = None,
+        port: serial.SerialBase | None = None,
+        name: str | None = None,
+    ) -> None:
+        if port is None:
+            if not url:
+                raise ValueError("ElmoDrive needs a port URL (e.g. /dev/ttyUSB0, COM3, elmosim://...) or an open port")
+            port = open_port(url, baudrate)
+        self.port = port
+        self.url = url or getattr(port, "port", None) or "port"
+        self.name = name or str(self.url)
+        self.timeout_s = float(timeout_s)
+        self.echo = echo
+        self.retries = int(retries)
+        self.clock: Clock = clock or getattr(port, "clock", None) or RealClock()
+        self.stats = DriveStats()
+        self._lock = threading.Lock()
+        self._closed = False
+        baud = getattr(port, "baudrate", None) or baudrate
+        self._byte_time_s = 10.0 / float(baud)
+        # reads block at most this long so that the overall deadline is kept closely
+        try:
+            port.timeout = min(self.timeout_s, 0.02)
+        except Exception:  # pragma: no cover - exotic ports
+            pass
+
+    # ------------------------------------------------------------------ core transaction
+    def transact(self, commands: Sequence[Command]) -> list[Reply]:
+        """Send ``commands`` on one line and return one reply each. Raises on any error reply."""
+        return self._transact_timed(commands)[0]
+
+    def _transact_timed(self, commands: Sequence[Command]) -> tuple[list[Reply], int, int]:
+        if self._closed:
+            raise ElmoConnectionError(self.name, "the drive object is closed; open a new ElmoDrive")
+        commands = list(commands)
+        idempotent = all(c.idempotent for c in commands)
+        attempts = 1 + (self.retries if idempotent else 0)
+        last_exc: ElmoException | None = None
+        with self._lock:
+            for attempt in range(attempts):
+                if attempt:
+                    self.stats.retries += 1
+                try:
+                    replies, t_write, t_done = self._exchange(commands)
+                except (ElmoTimeout, ElmoProtocolError) as exc:
+                    last_exc = exc
+                    if isinstance(exc, ElmoTimeout):
+                        self.stats.timeouts += 1
+                    else:
+                        self.stats.protocol_errors += 1
+                    self._drain()
+                    continue
+                try:
+                    self._raise_on_error(replies)
+                except ElmoError as exc:
+                    # line noise reported by the drive itself: harmless to repeat a query
+                    if exc.code == codes.EC_COMMUNICATION and attempt + 1 < attempts:
+                        last_exc = exc
+                        continue
+                    raise
+                return replies, t_write, t_done
+        assert last_exc is not None
+        if not idempotent and isinstance(last_exc, ElmoTimeout):
+            last_exc.args = (
+                last_exc.args[0] + "; the command was NOT re-sent because it moves the motor or changes state —"
+                " query the drive (MO, MS, PX) before deciding to send it again",
+            )
+        raise last_exc
+
+    def _exchange(self, commands: Sequence[Command]) -> tuple[list[Reply], int, int]:
+        texts = [c.text for c in commands]
+        line = encode_line(commands)
+        port = self.port
+        try:
+            if port.in_waiting:
+                port.reset_input_buffer()
+            t_write = self.clock.now_ns()
+            port.write(line)
+        except (serial.SerialException, OSError) as exc:
+            raise ElmoConnectionError(self.name, f"write failed ({exc}); is the cable connected?") from exc
+        self.stats.transactions += 1
+        self.stats.bytes_written += len(line)
+        parser = ReplyParser(texts, echo=self.echo)
+        received = bytearray()
+        deadline = t_write + int(self.timeout_s * 1e9)
+        command_text = "".join(texts)
+        while not parser.done:
+            chunk = self._read_some(command_text, received)
+            if chunk:
+                received += chunk
+                try:
+                    parser.feed(chunk)
+                except ProtocolViolation as exc:
+                    raise ElmoProtocolError(str(exc), command_text, bytes(received), self.name) from None
+            elif self.clock.now_ns() >= deadline:
+                raise ElmoTimeout(command_text, self.timeout_s, bytes(received), self.name)
+        if parser.pending_semiq:
+            # '<err>;?' order: the '?' may still be on its way
+            grace = self.clock.now_ns() + int(SEMIQ_GRACE_BYTES * self._byte_time_s * 1e9) + 2_000_000
+            while parser.pending_semiq and self.clock.now_ns() < grace:
+                chunk = self._read_some(command_text, received)
+                if chunk:
+                    received += chunk
+                    try:
+                        parser.feed(chunk)
+                    except ProtocolViolation as exc:
+                        raise ElmoProtocolError(str(exc), command_text, bytes(received), self.name) from None
+                    break
+        t_done = self.clock.now_ns()
+        self.stats.bytes_read += len(received)
+        return parser.replies, t_write, t_done
+
+    def _read_some(self, command_text: str, received: bytearray) -> bytes:
+        try:
+            n = self.port.in_waiting
+            return self.port.read(n if n > 0 else 1)
+        except (serial.SerialException, OSError) as exc:
+            raise ElmoConnectionError(
+                self.name, f"read failed after {command_text!r} ({exc}); the drive or cable was lost"
+            ) from exc
+
+    def _drain(self) -> None:
+        """After a garbled or missing reply: end any half-received command in the drive with a bare
+        terminator (the drive ignores an empty command), let the line go quiet, discard what arrived."""
+        try:
+            self.port.write(b";")
+            self.clock.sleep(max(0.002, 40 * self._byte_time_s))
+            self.port.reset_input_buffer()
+        except (serial.SerialException, OSError):
+            pass
+
+    def _raise_on_error(self, replies: Sequence[Reply]) -> None:
+        failed = [r for r in replies if r.error]
+        if not failed:
+            return
+        self.stats.drive_errors += 1
+        code = self._query_ec_locked()
+        raise ElmoError(code, failed[0].command, self.name)
+
+    def _query_ec_locked(self) -> int:
+        for _ in range(1 + self.retries):
+            try:
+                replies, _, _ = self._exchange([Command("EC")])
+            except (ElmoTimeout, ElmoProtocolError):
+                self._drain()
+                continue
+            if replies[0].error:
+                return codes.EC_BAD_COMMAND
+            v = parse_value(replies[0].value)
+            return int(v) if isinstance(v, (int, float)) else -1
+        return -1
+
+    # ------------------------------------------------------------------ generic API
+    def query(self, mnemonic: str, index: int | None = None) -> Value:
+        """``query("PX")`` -> 12345; ``query("KP", 2)`` -> 150.0; ``query("VR")`` -> 'Whistle ...'."""
+        reply = self.transact([Command(mnemonic, index)])[0]
+        return parse_value(reply.value)
+
+    def query_int(self, mnemonic: str, index: int | None = None) -> int:
+        v = self.query(mnemonic, index)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ElmoProtocolError(f"expected a number from {mnemonic}, got {v!r}", mnemonic, port=self.name)
+        return int(v)
+
+    def query_float(self, mnemonic: str, index: int | None = None) -> float:
+        v = self.query(mnemonic, index)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ElmoProtocolError(f"expected a number from {mnemonic}, got {v!r}", mnemonic, port=self.name)
+        return float(v)
+
+    def set(self, mnemonic: str, value: Value, index: int | None = None) -> None:
+        """``set("KP", 150, index=2)`` sends ``KP[2]=150;``."""
+        self.transact([Command(mnemonic, index, value)])
+
+    def set_many(self, assignments: Iterable[tuple[str, int | None, Value]]) -> None:
+        """Several assignments on one line: ``set_many([("AC", None, 1e7), ("DC", None, 1e7)])``."""
+        self.transact([Command(mn, idx, v) for mn, idx, v in assignments])
+
+    def execute(self, mnemonic: str) -> None:
+        """An action without value: ``execute("BG")``."""
+        self.transact([Command(mnemonic)])
+
+    def read(self, *names: str | Command) -> dict[str, Value]:
+        """Batched read in one line: ``read("PX", "VX", "IQ", "TM")`` -> {'PX': .., 'VX': .., ...}."""
+        return dict(self.read_sample(*names).values)
+
+    def read_sample(self, *names: str | Command) -> Sample:
+        """Like ``read`` but with the host times bracketing the transaction (for clock mapping)."""
+        if not names:
+            raise ValueError("read() needs at least one register name, e.g. read('PX', 'VX')")
+        cmds = [_as_command(n) for n in names]
+        for c in cmds:
+            if not c.is_query:
+                raise ValueError(f"read() takes queries only; {c.text!r} is an action or assignment")
+        replies, t_w, t_d = self._transact_timed(cmds)
+        return Sample({_name(c): parse_value(r.value) for c, r in zip(cmds, replies)}, t_w, t_d)
+
+    # ------------------------------------------------------------------ typed helpers
+    def motor_on(self) -> None:
+        """MO=1 (also clears a latched MF). Never re-sent automatically."""
+        self.set("MO", 1)
+
+    def motor_off(self) -> None:
+        """MO=0. Safe to repeat, so it is retried on a lost reply."""
+        self.set("MO", 0)
+
+    @property
+    def is_motor_on(self) -> bool:
+        return self.query_int("MO") == 1
+
+    def unit_mode(self) -> int:
+        return self.query_int("UM")
+
+    def set_unit_mode(self, um: int) -> None:
+        """UM=um (1 torque, 2 speed, 3 stepper, 4 dual position, 5 position). The motor must be off."""
+        if um not in codes.UNIT_MODES:
+            raise ValueError(f"unit mode {um!r} not one of {sorted(codes.UNIT_MODES)}")
+        self.set("UM", um)
+
+    def jog(self, velocity_counts_s: int, begin: bool = True) -> None:
+        """JV=v then BG: jog at ``velocity_counts_s`` (UM=2 or 5). While jogging, a new jog applies at BG."""
+        cmds = [Command("JV", None, int(round(velocity_counts_s)))]
+        if begin:
+            cmds.append(Command("BG"))
+        self.transact(cmds)
+
+    def move_absolute(self, position_counts: int, begin: bool = True) -> None:
+        """PA=p (then BG): point-to-point move to ``position_counts`` with SP/AC/DC."""
+        cmds = [Command("PA", None, int(round(position_counts)))]
+        if begin:
+            cmds.append(Command("BG"))
+        self.transact(cmds)
+
+    def move_relative(self, delta_counts: int, begin: bool = True) -> None:
+        """PR=d (then BG)."""
+        cmds = [Command("PR", None, int(round(delta_counts)))]
+        if begin:
+            cmds.append(Command("BG"))
+        self.transact(cmds)
+
+    def begin(self) -> None:
+        self.execute("BG")
+
+    def stop(self) -> None:
+        """ST: decelerate with SD to a stop."""
+        self.execute("ST")
+
+    def set_torque(self, current_a: float) -> None:
+        """TC=current (A), the current command in UM=1."""
+        self.set("TC", float(current_a))
+
+    def set_profile(
+        self,
+        *,
+        speed_counts_s: float | None = None,
+        accel_counts_s2: float | None = None,
+        decel_counts_s2: float | None = None,
+        stop_decel_counts_s2: float | None = None,
+        smoothing_ms: int | None = None,
+    ) -> None:
+        """SP, AC, DC, SD, SF in one line (only those given)."""
+        items = [
+            ("SP", speed_counts_s),
+            ("AC", accel_counts_s2),
+            ("DC", decel_counts_s2),
+            ("SD", stop_decel_counts_s2),
+            ("SF", smoothing_ms),
+        ]
+        cmds = [Command(mn, None, int(round(v))) for mn, v in items if v is not None]
+        if cmds:
+            self.transact(cmds)
+
+    def set_gains(
+        self,
+        kp: Mapping[int, float] | None = None,
+        ki: Mapping[int, float] | None = None,
+        ff: Mapping[int, float] | None = None,
+        gs: Mapping[int, int] | None = None,
+    ) -> None:
+        """Gains by index: ``set_gains(kp={2: 150, 3: 500}, ki={2: 100}, ff={1: 10, 2: 1}, gs={2: 2})``."""
+        cmds: list[Command] = []
+        for mn, table, cast in (("GS", gs, int), ("KP", kp, float), ("KI", ki, float), ("FF", ff, float)):
+            for idx, v in sorted((table or {}).items()):
+                cmds.append(Command(mn, int(idx), cast(v)))
+        if cmds:
+            self.transact(cmds)
+
+    def get_gains(self) -> dict[str, dict[int, float]]:
+        """KP[1..3], KI[1..3], FF[1..2], GS[2] in one line."""
+        names = [Command("KP", i) for i in (1, 2, 3)] + [Command("KI", i) for i in (1, 2, 3)]
+        names += [Command("FF", i) for i in (1, 2)] + [Command("GS", 2)]
+        vals = self.read(*names)
+        out: dict[str, dict[int, float]] = {"KP": {}, "KI": {}, "FF": {}, "GS": {}}
+        for c in names:
+            out[c.mnemonic][c.index] = vals[_name(c)]  # type: ignore[index]
+        return out
+
+    def set_limits(
+        self,
+        *,
+        max_position_error_counts: int | None = None,
+        max_speed_error_counts_s: int | None = None,
+        peak_current_a: float | None = None,
+        peak_duration_s: float | None = None,
+        continuous_current_a: float | None = None,
+        speed_limits_counts_s: tuple[int, int] | None = None,
+        position_limits_counts: tuple[int, int] | None = None,
+    ) -> None:
+        """ER[3], ER[2], PL[1], PL[2], CL[1], LL/HL[2], LL/HL[3] (only those given) in one line."""
+        cmds: list[Command] = []
+        if max_speed_error_counts_s is not None:
+            cmds.append(Command("ER", 2, int(max_speed_error_counts_s)))
+        if max_position_error_counts is not None:
+            cmds.append(Command("ER", 3, int(max_position_error_counts)))
+        if peak_current_a is not None:
+            cmds.append(Command("PL", 1, float(peak_current_a)))
+        if peak_duration_s is not None:
+            cmds.append(Command("PL", 2, float(peak_duration_s)))
+        if continuous_current_a is not None:
+            cmds.append(Command("CL", 1, float(continuous_current_a)))
+        if speed_limits_counts_s is not None:
+            lo, hi = speed_limits_counts_s
+            cmds += [Command("LL", 2, int(lo)), Command("HL", 2, int(hi))]
+        if position_limits_counts is not None:
+            lo, hi = position_limits_counts
+            cmds += [Command("LL", 3, int(lo)), Command("HL", 3, int(hi))]
+        if cmds:
+            self.transact(cmds)
+
+    def get_limits(self) -> dict[str, Value]:
+        return self.read("ER[2]", "ER[3]", "PL[1]", "PL[2]", "CL[1]", "LL[2]", "HL[2]", "LL[3]", "HL[3]")
+
+    def status_register(self) -> codes.StatusRegister:
+        return codes.decode_sr(self.query_int("SR"))
+
+    def motor_failure(self) -> codes.MotorFailure:
+        return codes.decode_mf(self.query_int("MF"))
+
+    def error_code(self) -> int:
+        return self.query_int("EC")
+
+    def tm_us(self) -> int:
+        """The drive's free-running microsecond counter (32 bit, wraps after about 71.6 min)."""
+        return self.query_int("TM")
+
+    def identity(self) -> Identity:
+        vr = self.query("VR")
+        sn = self.read("SN[1]", "SN[2]", "SN[3]", "SN[4]")
+        return Identity(str(vr), tuple(int(sn[f"SN[{i}]"]) for i in (1, 2, 3, 4)))
+
+    def status(self) -> dict[str, Any]:
+        """Everything ``rig status`` shows: VR, SN, MO, UM, PX, VX, IQ, SR and MF decoded, EC, TM."""
+        ident = self.identity()
+        vals = self.read("MO", "UM", "PX", "VX", "IQ", "SR", "MF", "EC", "TM")
+        sr = codes.decode_sr(int(vals["SR"]))
+        mf = codes.decode_mf(int(vals["MF"]))
+        return {
+            "VR": ident.firmware,
+            "SN": list(ident.serial_number),
+            "MO": int(vals["MO"]),
+            "UM": int(vals["UM"]),
+            "PX": int(vals["PX"]),
+            "VX": int(vals["VX"]),
+            "IQ": float(vals["IQ"]),
+            "SR": {"raw": sr.raw, **{k: v for k, v in sr.as_dict().items() if k != "raw"}},
+            "MF": {"raw": mf.raw, "flags": list(mf.flags)},
+            "EC": int(vals["EC"]),
+            "TM": int(vals["TM"]),
+        }
+
+    # ------------------------------------------------------------------ shutdown
+    def safe_off(self) -> list[str]:
+        """ST then MO=0, each attempted even if the other fails. Returns the problems met (empty = clean)."""
+        problems: list[str] = []
+        if self._closed:
+            return problems
+        for cmd in (Command("ST"), Command("MO", None, 0)):
+            try:
+                self.transact([cmd])
+            except ElmoError as exc:
+                # ST with the motor already off answers EC 58 on some firmware: that is fine
+                if not (cmd.mnemonic == "ST" and exc.code in (codes.EC_MOTOR_MUST_BE_ON,)):
+                    problems.append(str(exc))
+            except ElmoException as exc:
+                problems.append(str(exc))
+        return problems
+
+    def close(self) -> None:
+        """Close the port (idempotent). Does not move the motor; use ``safe_off`` or the context manager."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.port.close()
+        except Exception:
+            pass
+
+    def __enter__(self) -> "ElmoDrive":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            self.safe_off()
+        finally:
+            self.close()
+
+    def __repr__(self) -> str:
+        return f"ElmoDrive({self.name!r})"
+
+
+def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout_s: float = 0.02) -> serial.SerialBase:
+    """Open a serial port or URL (8N1, no flow control) with a clear error on failure."""
+    try:
+        return serial.serial_for_url(
+            url,
+            baudrate=baudrate,
+            bytesize=serial.EIGHTBITS,
+            parity=serial.PARITY_NONE,
+            stopbits=serial.STOPBITS_ONE,
+            timeout=timeout_s,
+            write_timeout=1.0,
+            xonxoff=False,
+            rtscts=False,
+        )
+    except (serial.SerialException, OSError, ValueError) as exc:
+        raise ElmoConnectionError(url, f"cannot open ({exc}); check the path and that no other program holds it") from exc
+
+
+def probe(url: str, bauds: Sequence[int] = PROBE_BAUDS, timeout_s: float = 0.15) -> ProbeResult | None:
+    """Find the baud rate of a drive on ``url`` by the echo of a terminator, then identify it by VR.
+
+    Returns None when nothing answers like a SimplIQ drive at any of ``bauds``.
+    """
+    for baud in bauds:
+        try:
+            port = open_port(url, baud)
+        except ElmoConnectionError:
+            return None
+        drive = ElmoDrive(port=port, name=url, timeout_s=timeout_s, retries=0)
+        try:
+            try:
+                port.reset_input_buffer()
+                port.write(b";")
+                echo = _read_for(drive, 1, timeout_s)
+            except (serial.SerialException, OSError):
+                return None
+            if echo != b";":
+                continue
+            try:
+                vr = drive.query("VR")
+            except ElmoException:
+                continue
+            return ProbeResult(url, baud, str(vr))
+        finally:
+            drive.close()
+    return None
+
+
+def _read_for(drive: ElmoDrive, n: int, timeout_s: float) -> bytes:
+    got = bytearray()
+    deadline = drive.clock.now_ns() + int(timeout_s * 1e9)
+    while len(got) < n and drive.clock.now_ns() < deadline:
+        got += drive.port.read(n - len(got))
+    # let anything else arrive, then drop it
+    drive.clock.sleep(0.005)
+    try:
+        extra = drive.port.in_waiting
+        if extra:
+            got += drive.port.read(extra)
+    except (serial.SerialException, OSError):
+        pass
+    return bytes(got)

@@ -1,0 +1,276 @@
+"""The SimplIQ ASCII protocol as pure functions: encoding commands, parsing replies. No I/O here.
+
+Framing (``shared/reference/elmo-simpliq-protocol.md``): a command is a two-letter mnemonic, an optional
+``[index]``, an optional ``=value`` and a terminator (``;`` or CR). With echo on, the drive echoes every
+character, then sends the value and ``;``. An error reply carries an error byte and ``?`` instead of a
+value; the order varies between sources, so both ``<err>?;`` and ``<err>;?`` are recognised. The host then
+queries ``EC`` for the code.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Iterable, Sequence, Union
+
+Value = Union[int, float, str]
+
+TERMINATOR = ";"
+_MNEMONIC_RE = re.compile(r"^[A-Za-z]{2}$")
+_INT_RE = re.compile(r"^[+-]?\d+$")
+_FLOAT_RE = re.compile(r"^[+-]?(\d+\.\d*|\.\d+|\d+)([eE][+-]?\d+)?$")
+
+INT32_MIN = -(2**31)
+INT32_MAX = 2**31 - 1
+
+# Commands with side effects beyond setting a value: never re-sent blindly, even without "=".
+ACTION_MNEMONICS = frozenset({"BG", "ST", "SV", "LD", "RS", "XQ", "KL", "HX", "BH"})
+# Assignments that must never be repeated automatically (motion or persistent effects).
+NEVER_RESEND = frozenset({"BG", "PA", "PR", "MO", "JV", "SV", "TC", "PX", "SP", "UM", "BH"})
+# Assignments that are safe to repeat: setting the same value twice has the same effect as once.
+SAFE_REPEAT_ASSIGN = {("MO", 0)}
+
+
+@dataclass(frozen=True)
+class Command:
+    """One SimplIQ command. ``value is None`` means a query (or a bare action such as ``BG``)."""
+
+    mnemonic: str
+    index: int | None = None
+    value: Value | None = None
+
+    @property
+    def text(self) -> str:
+        return encode_command(self.mnemonic, self.index, self.value)
+
+    @property
+    def is_query(self) -> bool:
+        return self.value is None and self.mnemonic.upper() not in ACTION_MNEMONICS
+
+    @property
+    def idempotent(self) -> bool:
+        """True when sending it twice is harmless, so a lost reply may be retried."""
+        mn = self.mnemonic.upper()
+        if self.value is None:
+            return mn not in ACTION_MNEMONICS
+        return (mn, self.value) in SAFE_REPEAT_ASSIGN
+
+
+def format_value(value: Value) -> str:
+    """Format a value the way the drive parses it: ints without a decimal point, reals with one.
+
+    ``150`` -> ``150``; ``150.0`` -> ``150.0``; ``1e7`` (a float) -> ``10000000.0``; ``2.5e-05`` stays in
+    exponent form. Booleans are sent as 0/1. NaN and infinity are refused.
+    """
+    if isinstance(value, bool):
+        return "1" if value else "0"
+    if isinstance(value, int):
+        if not INT32_MIN <= value <= INT32_MAX:
+            raise ValueError(f"integer {value} does not fit the drive's 32-bit range [{INT32_MIN}, {INT32_MAX}]")
+        return str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"cannot send {value!r} to the drive: only finite numbers")
+        s = f"{value:.9g}"
+        if "e" in s:
+            mant, exp = s.split("e")
+            return f"{mant}e{int(exp)}"
+        if "." not in s:
+            s += ".0"
+        elif s.endswith("."):
+            s += "0"
+        return s
+    if isinstance(value, str):
+        if not value or any(c in value for c in ";\r\n") or not value.isascii():
+            raise ValueError(f"invalid value text {value!r}: must be non-empty ASCII without ';' or CR")
+        return value
+    raise TypeError(f"cannot send a {type(value).__name__} to the drive: use int, float or str")
+
+
+def encode_command(mnemonic: str, index: int | None = None, value: Value | None = None) -> str:
+    """``encode_command("KP", 2, 150)`` -> ``"KP[2]=150;"``. Mnemonics are sent upper case."""
+    if not isinstance(mnemonic, str) or not _MNEMONIC_RE.match(mnemonic):
+        raise ValueError(f"invalid mnemonic {mnemonic!r}: must be two letters, e.g. 'PX'")
+    text = mnemonic.upper()
+    if index is not None:
+        if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+            raise ValueError(f"invalid index {index!r} for {text}: must be a non-negative integer")
+        text += f"[{index}]"
+    if value is not None:
+        text += "=" + format_value(value)
+    return text + TERMINATOR
+
+
+def encode_line(commands: Iterable[Command]) -> bytes:
+    """Several commands on one line, e.g. ``PX;VX;IQ;TM;`` (one round trip, values from one instant)."""
+    line = "".join(c.text for c in commands)
+    if not line:
+        raise ValueError("nothing to send: the command list is empty")
+    return line.encode("ascii")
+
+
+def parse_command(text: str) -> Command:
+    """Parse ``"KP[2]=150"`` or ``"px"`` (without terminator) into a Command; inverse of ``encode_command``."""
+    m = re.match(r"^\s*([A-Za-z]{2})(?:\[(\d+)\])?(?:=(.+))?\s*$", text.rstrip(";\r"))
+    if not m:
+        raise ValueError(f"not a SimplIQ command: {text!r}")
+    mn, idx, val = m.group(1).upper(), m.group(2), m.group(3)
+    value: Value | None = None
+    if val is not None:
+        value = parse_value(val)
+    return Command(mn, int(idx) if idx is not None else None, value)
+
+
+def parse_value(text: str) -> Value:
+    """A reply value: int if it has no decimal point or exponent, float if it does, else the text."""
+    t = text.strip()
+    if _INT_RE.match(t):
+        return int(t)
+    if _FLOAT_RE.match(t):
+        return float(t)
+    if t.lower().startswith("0x"):
+        try:
+            return int(t, 16)
+        except ValueError:
+            pass
+    return t
+
+
+@dataclass(frozen=True)
+class Reply:
+    """The answer to one command of a line."""
+
+    command: str  # as sent, with terminator
+    value: str  # the text between echo and ';' ('' for assignments and actions)
+    error: bool = False
+    error_byte: int | None = None
+
+
+class ReplyParser:
+    """Incremental parser of the replies to one line of commands.
+
+    Feed it the received bytes as they come; ``done`` turns true when every command has its reply.
+    Raises ``ValueError`` subclasses through ``ProtocolViolation`` when the bytes cannot be a reply
+    (echo mismatch, bytes outside 0..127, more data than expected).
+    """
+
+    def __init__(self, commands: Sequence[str], echo: bool = True) -> None:
+        self.commands = list(commands)
+        self.echo = echo
+        self.replies: list[Reply] = []
+        self._buf = bytearray()
+        self._i = 0  # index of the command whose reply is being read
+        self._stage = "echo" if echo else "value"
+        self._echo_pos = 0
+        self._value = bytearray()
+        self.pending_semiq = False  # last reply complete, but a trailing '?' (semiq order) may still follow
+
+    @property
+    def done(self) -> bool:
+        return self._i >= len(self.commands)
+
+    def feed(self, data: bytes) -> None:
+        for b in data:
+            self._feed_byte(b)
+
+    def _feed_byte(self, b: int) -> None:
+        if b > 127:
+            raise ProtocolViolation(f"byte 0x{b:02X} outside the 7-bit range (line noise or wrong baud rate)")
+        if self.done:
+            if b == ord("?") and self.replies and not self.replies[-1].error:
+                self._mark_last_error()
+                self.pending_semiq = False
+                return
+            raise ProtocolViolation(f"unexpected byte {bytes([b])!r} after the last reply")
+        cmd = self.commands[self._i]
+        if self._stage == "echo":
+            # a '?' right where the next echo should start finishes an error reply in '<err>;?' order
+            if self._echo_pos == 0 and b == ord("?") and self.replies and not self.replies[-1].error:
+                self._mark_last_error()
+                return
+            expected = ord(cmd[self._echo_pos])
+            if b != expected:
+                got = cmd[: self._echo_pos] + chr(b)
+                raise ProtocolViolation(f"echo mismatch: sent {cmd!r}, echo began {got!r}")
+            self._echo_pos += 1
+            if self._echo_pos == len(cmd):
+                self._stage = "value"
+                self._echo_pos = 0
+            return
+        # value stage
+        if not self.echo and not self._value and b == ord("?") and self.replies and not self.replies[-1].error:
+            self._mark_last_error()
+            return
+        if b == ord(";"):
+            self._finish_value()
+            return
+        if b in (0x0D, 0x0A) and not self._value:
+            return  # tolerate a stray CR/LF between replies
+        self._value.append(b)
+        if len(self._value) > 4096:
+            raise ProtocolViolation("reply value longer than 4096 bytes without ';'")
+
+    def _finish_value(self) -> None:
+        raw = bytes(self._value)
+        cmd = self.commands[self._i]
+        if raw.endswith(b"?"):
+            err = raw[:-1]
+            self.replies.append(Reply(cmd, raw.decode("ascii"), True, err[0] if err else None))
+        else:
+            self.replies.append(Reply(cmd, raw.decode("ascii"), False, None))
+        self._value.clear()
+        self._i += 1
+        self._stage = "echo" if self.echo else "value"
+        if self.done:
+            self.pending_semiq = self.last_may_be_error()
+
+    def _mark_last_error(self) -> None:
+        last = self.replies[-1]
+        eb = last.value.encode("ascii")
+        self.replies[-1] = Reply(last.command, last.value, True, eb[0] if eb else None)
+
+    def last_may_be_error(self) -> bool:
+        """Could the last reply be the error byte of a ``<err>;?`` reply whose ``?`` has not come yet?
+
+        An assignment or action answers with an empty value, so any value there is suspicious; a query's
+        value is printable text, so a control character (most error bytes) is suspicious too.
+        """
+        if not self.replies:
+            return False
+        last = self.replies[-1]
+        if last.error:
+            return False
+        cmd = last.command
+        is_assign_or_action = "=" in cmd or cmd[:2].upper() in ACTION_MNEMONICS
+        if is_assign_or_action:
+            return last.value != ""
+        return len(last.value) == 1 and not last.value.isalnum() and last.value not in "+-."
+
+
+class ProtocolViolation(ValueError):
+    """The received bytes cannot be a reply to what was sent."""
+
+
+def split_replies(sent: str, received: bytes, echo: bool = True) -> list[Reply]:
+    """Parse a complete exchange at once (tests and tools): ``split_replies("PX;MS;", b"PX;12;MS;0;")``."""
+    cmds = split_line(sent)
+    p = ReplyParser(cmds, echo=echo)
+    p.feed(received)
+    if not p.done:
+        raise ProtocolViolation(f"incomplete reply: {received!r} for {sent!r}")
+    return p.replies
+
+
+def split_line(line: str) -> list[str]:
+    """``"PX;VX;"`` -> ``["PX;", "VX;"]`` (each with its terminator)."""
+    out: list[str] = []
+    cur = ""
+    for ch in line:
+        cur += ch
+        if ch in ";\r":
+            out.append(cur)
+            cur = ""
+    if cur:
+        raise ValueError(f"line {line!r} does not end with a terminator")
+    return out

@@ -1,0 +1,259 @@
+"""Byte-exact transcripts for every ElmoDrive method: what is written, what the drive answers, in order.
+
+Replies follow ``shared/reference/elmo-simpliq-protocol.md``: echo, value, ``;``; assignments answer
+``;`` alone; errors carry an error byte then ``?;`` (or ``;?``), after which the driver asks ``EC``.
+"""
+
+import pytest
+
+from drivers.elmo import ElmoDrive, ElmoError, ElmoProtocolError, ElmoTimeout
+from drivers.elmo.errors import ElmoConnectionError
+from tests.support.scripted_port import Disconnect, ScriptedPort
+
+
+def drive_for(script, **kw):
+    port = ScriptedPort(script)
+    return ElmoDrive(port=port, name="test", **kw), port
+
+
+def ok(cmd: bytes, value: bytes = b"") -> tuple[bytes, bytes]:
+    """An exchange with echo on: echo, value, ';'."""
+    return cmd, cmd + value + b";"
+
+
+def test_query_int_float_and_string():
+    d, port = drive_for([ok(b"PX;", b"12345"), ok(b"KP[2];", b"150.0"), ok(b"VR;", b"Whistle 01.01.16.00")])
+    assert d.query("PX") == 12345
+    assert d.query("KP", 2) == 150.0
+    assert d.query("VR") == "Whistle 01.01.16.00"
+    assert port.finished
+
+
+def test_set_int_and_real():
+    d, port = drive_for([ok(b"KP[2]=150;"), ok(b"AC=10000000.0;")])
+    d.set("KP", 150, index=2)
+    d.set("AC", 1e7)
+    assert port.finished
+
+
+def test_batched_read_one_line():
+    d, port = drive_for([(b"PX;VX;IQ;TM;", b"PX;100;VX;252000;IQ;0.512;TM;4000123;")])
+    s = d.read_sample("PX", "VX", "IQ", "TM")
+    assert dict(s.values) == {"PX": 100, "VX": 252000, "IQ": 0.512, "TM": 4000123}
+    assert port.writes == [b"PX;VX;IQ;TM;"]  # one round trip
+    assert s.t_done_ns >= s.t_write_ns
+
+
+def test_motor_on_off_and_unit_mode():
+    d, port = drive_for([ok(b"MO=1;"), ok(b"MO=0;"), ok(b"UM=5;"), ok(b"UM;", b"5"), ok(b"MO;", b"0")])
+    d.motor_on()
+    d.motor_off()
+    d.set_unit_mode(5)
+    assert d.unit_mode() == 5
+    assert d.is_motor_on is False
+    assert port.finished
+
+
+def test_unit_mode_validated_before_sending():
+    d, port = drive_for([])
+    with pytest.raises(ValueError, match="unit mode"):
+        d.set_unit_mode(7)
+    assert port.writes == []
+
+
+def test_jog_move_begin_stop_torque():
+    d, port = drive_for([
+        (b"JV=252000;BG;", b"JV=252000;;BG;;"),
+        (b"PA=-90000;BG;", b"PA=-90000;;BG;;"),
+        (b"PR=3600;BG;", b"PR=3600;;BG;;"),
+        ok(b"PA=5;"),
+        ok(b"BG;"),
+        ok(b"ST;"),
+        ok(b"TC=0.2;"),
+    ])
+    d.jog(252000)
+    d.move_absolute(-90000)
+    d.move_relative(3600)
+    d.move_absolute(5, begin=False)
+    d.begin()
+    d.stop()
+    d.set_torque(0.2)
+    assert port.finished
+
+
+def test_profile_gains_limits():
+    d, port = drive_for([
+        (b"SP=144000;AC=10000000;DC=10000000;SF=50;", b"SP=144000;;AC=10000000;;DC=10000000;;SF=50;;"),
+        (b"GS[2]=2;KP[2]=150.0;KP[3]=500.0;KI[2]=100.0;FF[1]=10.0;FF[2]=1.0;",
+         b"GS[2]=2;;KP[2]=150.0;;KP[3]=500.0;;KI[2]=100.0;;FF[1]=10.0;;FF[2]=1.0;;"),
+        (b"ER[3]=400000;PL[1]=10.0;PL[2]=1.0;CL[1]=5.0;LL[2]=-300000;HL[2]=300000;",
+         b"ER[3]=400000;;PL[1]=10.0;;PL[2]=1.0;;CL[1]=5.0;;LL[2]=-300000;;HL[2]=300000;;"),
+    ])
+    d.set_profile(speed_counts_s=144000, accel_counts_s2=1e7, decel_counts_s2=1e7, smoothing_ms=50)
+    d.set_gains(kp={2: 150, 3: 500}, ki={2: 100}, ff={1: 10, 2: 1}, gs={2: 2})
+    d.set_limits(max_position_error_counts=400000, peak_current_a=10, peak_duration_s=1.0,
+                 continuous_current_a=5, speed_limits_counts_s=(-300000, 300000))
+    assert port.finished
+
+
+def test_get_gains():
+    cmd = b"KP[1];KP[2];KP[3];KI[1];KI[2];KI[3];FF[1];FF[2];GS[2];"
+    vals = [b"0.5", b"150.0", b"500.0", b"0.1", b"100.0", b"0.0", b"10.0", b"1.0", b"2"]
+    ans = b"".join(c + b";" + v + b";" for c, v in zip(cmd.split(b";")[:-1], vals))
+    d, port = drive_for([(cmd, ans)])
+    g = d.get_gains()
+    assert g["KP"] == {1: 0.5, 2: 150.0, 3: 500.0}
+    assert g["KI"][2] == 100.0 and g["FF"] == {1: 10.0, 2: 1.0} and g["GS"] == {2: 2}
+
+
+def test_status_register_and_motor_failure_decoded():
+    sr = (1 << 4) | (5 << 7) | (1 << 13) | (2 << 14)
+    d, port = drive_for([ok(b"SR;", str(sr).encode()), ok(b"MF;", b"264")])  # 264 = 0x108
+    s = d.status_register()
+    assert s.motor_on and s.unit_mode == 5 and s.current_limited and s.motion_status == 2
+    mf = d.motor_failure()
+    assert set(mf.flags) == {"peak_current_exceeded", "position_error"}
+
+
+def test_identity_and_tm():
+    d, port = drive_for([
+        ok(b"VR;", b"Whistle 01.01.16.00"),
+        (b"SN[1];SN[2];SN[3];SN[4];", b"SN[1];1;SN[2];2;SN[3];3;SN[4];777;"),
+        ok(b"TM;", b"4294967"),
+    ])
+    ident = d.identity()
+    assert ident.firmware.startswith("Whistle") and ident.serial_number == (1, 2, 3, 777)
+    assert d.tm_us() == 4294967
+
+
+def test_echo_off_transcript():
+    d, port = drive_for([(b"PX;VX;", b"12;-5;"), (b"MO=1;", b";")], echo=False)
+    assert d.read("PX", "VX") == {"PX": 12, "VX": -5}
+    d.motor_on()
+    assert port.finished
+
+
+def test_context_manager_stops_then_turns_off():
+    port = ScriptedPort([ok(b"PX;", b"1"), ok(b"ST;"), ok(b"MO=0;")])
+    with ElmoDrive(port=port, name="t") as d:
+        d.query("PX")
+    assert port.writes[-2:] == [b"ST;", b"MO=0;"] and port.closed
+
+
+def test_context_manager_turns_off_even_after_an_exception():
+    port = ScriptedPort([ok(b"ST;"), ok(b"MO=0;")])
+    with pytest.raises(RuntimeError):
+        with ElmoDrive(port=port, name="t"):
+            raise RuntimeError("boom")
+    assert port.writes == [b"ST;", b"MO=0;"]
+
+
+def test_safe_off_runs_mo0_even_if_st_fails():
+    port = ScriptedPort([(b"ST;", b"ST;\x02?;"), ok(b"EC;", b"2"), ok(b"MO=0;")])
+    d = ElmoDrive(port=port, name="t")
+    problems = d.safe_off()
+    assert port.writes == [b"ST;", b"EC;", b"MO=0;"]
+    assert len(problems) == 1 and "EC=2" in problems[0]
+
+
+# --- error paths -------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "answer",
+    [b"UM=1;9?;", b"UM=1;9;?"],  # error byte 0x39 = 57, in both orders
+    ids=["err-q-semi", "err-semi-q"],
+)
+def test_error_reply_raises_with_ec_meaning(answer):
+    d, port = drive_for([(b"UM=1;", answer), ok(b"EC;", b"57")])
+    with pytest.raises(ElmoError) as ei:
+        d.set_unit_mode(1)
+    e = ei.value
+    assert e.code == 57 and e.meaning == "motor must be off" and e.command == "UM=1;"
+    assert "motor must be off" in str(e)
+    assert port.finished and not d._lock.locked()
+
+
+@pytest.mark.parametrize(
+    "sent, answer, code, meaning",
+    [
+        (b"XQ;", b"XQ;\x02?;", 2, "bad command"),
+        (b"KP[9];", b"KP[9];\x03?;", 3, "bad index"),
+        (b"BG;", b"BG;:?;", 58, "motor must be on"),
+    ],
+)
+def test_error_codes(sent, answer, code, meaning):
+    d, port = drive_for([(sent, answer), ok(b"EC;", str(code).encode())])
+    with pytest.raises(ElmoError, match=meaning) as ei:
+        if sent == b"XQ;":
+            d.query("XQ")
+        elif sent == b"BG;":
+            d.begin()
+        else:
+            d.query("KP", 9)
+    assert ei.value.code == code
+
+
+def test_error_in_middle_of_batch_names_that_command():
+    d, port = drive_for([(b"PX;KP[9];VX;", b"PX;1;KP[9];\x03?;VX;2;"), ok(b"EC;", b"3")])
+    with pytest.raises(ElmoError) as ei:
+        d.read("PX", "KP[9]", "VX")
+    assert ei.value.command == "KP[9];" and ei.value.code == 3
+
+
+def test_garbled_reply_then_retry_succeeds_for_query():
+    # after a garbled reply the driver ends any half command with a bare ';' (echoed, ignored), then retries
+    d, port = drive_for([(b"PX;", b"PX;1\xff;"), ok(b";"), ok(b"PX;", b"42")])
+    assert d.query("PX") == 42
+    assert d.stats.retries == 1 and d.stats.protocol_errors == 1
+
+
+def test_mismatched_echo_raises_protocol_error_without_retries():
+    d, port = drive_for([(b"PX;", b"PY;1;"), (b";", b";")], retries=0)
+    with pytest.raises(ElmoProtocolError, match="echo mismatch"):
+        d.query("PX")
+    assert not d._lock.locked()
+
+
+def test_timeout_on_query_is_retried_then_raises():
+    d, port = drive_for([(b"PX;", b"PX;"), (b";", b""), (b"PX;", b""), (b";", b""), (b"PX;", b"P"), (b";", b"")],
+                        timeout_s=0.1)
+    t0 = port.clock.now_ns()
+    with pytest.raises(ElmoTimeout) as ei:
+        d.query("PX")
+    elapsed = (port.clock.now_ns() - t0) * 1e-9
+    assert port.writes.count(b"PX;") == 3  # 1 + 2 retries
+    # each attempt gives up within its timeout (+ one poll interval and the drain pause)
+    assert elapsed < 3 * (0.1 + 0.02 + 0.01)
+    assert "within 100 ms" in str(ei.value) and not d._lock.locked()
+
+
+@pytest.mark.parametrize("method, sent", [
+    ("begin", b"BG;"), ("motor_on", b"MO=1;"), ("jog", b"JV=1000;BG;"),
+    ("move_absolute", b"PA=10;BG;"), ("move_relative", b"PR=10;BG;"),
+])
+def test_motion_commands_are_never_resent(method, sent):
+    d, port = drive_for([(sent, b""), (b";", b"")], timeout_s=0.05)
+    args = {"jog": (1000,), "move_absolute": (10,), "move_relative": (10,)}.get(method, ())
+    with pytest.raises(ElmoTimeout, match="NOT re-sent"):
+        getattr(d, method)(*args)
+    assert port.writes == [sent, b";"]  # the command once, then only the line-clearing terminator
+
+
+def test_disconnect_in_the_middle_of_a_reply():
+    d, port = drive_for([(b"PX;", Disconnect)])
+    with pytest.raises(ElmoConnectionError, match="lost"):
+        d.query("PX")
+    assert not d._lock.locked()
+
+
+def test_closed_drive_refuses():
+    d, port = drive_for([])
+    d.close()
+    d.close()  # idempotent
+    with pytest.raises(ElmoConnectionError, match="closed"):
+        d.query("PX")
+
+
+def test_read_refuses_assignments():
+    d, _ = drive_for([])
+    with pytest.raises(ValueError, match="queries only"):
+        d.read("BG")
