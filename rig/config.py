@@ -1,0 +1,283 @@
+"""Rig and campaign configuration: YAML files validated with pydantic, errors that name the field.
+
+``load_rig(path)`` and ``load_campaign(path)`` return validated objects or raise ``ConfigError`` whose
+message lists every bad field as ``file: dotted.path: value -> what is allowed``. Nothing moves before a
+configuration has passed here (DESIGN §5).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from drivers.units import DEFAULT_COUNTS_PER_REV
+
+
+class ConfigError(ValueError):
+    """A configuration file could not be used. ``problems`` holds one line per bad field."""
+
+    def __init__(self, source: str, problems: list[str]) -> None:
+        self.source = source
+        self.problems = problems
+        super().__init__(f"{source}: " + "; ".join(problems))
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+# ----------------------------------------------------------------------------------------------- rig file
+class GainsConfig(_Model):
+    """Drive gains by index, in the drive's own units (``docs/drive_gain_units.md``). Defaults: App. 7.2."""
+
+    KP: dict[int, float] = Field(default_factory=lambda: {2: 150.0, 3: 500.0})
+    KI: dict[int, float] = Field(default_factory=lambda: {2: 100.0})
+    FF: dict[int, float] = Field(default_factory=lambda: {1: 10.0, 2: 1.0})
+    GS: dict[int, int] = Field(default_factory=lambda: {2: 2})
+
+    @field_validator("KP", "KI", "FF")
+    @classmethod
+    def _indices(cls, v: dict[int, float]) -> dict[int, float]:
+        for idx, g in v.items():
+            if not 1 <= idx <= 3:
+                raise ValueError(f"index {idx} not in 1..3")
+            if g < 0:
+                raise ValueError(f"gain [{idx}] = {g} must be >= 0")
+        return v
+
+
+class ProfileConfig(_Model):
+    """Motion profile of the drive (counts/s², ms). Defaults: the report's program ``ac=dc=1e7; sf=50``."""
+
+    AC: float = Field(1e7, gt=0, le=1e9, description="acceleration, counts/s²")
+    DC: float = Field(1e7, gt=0, le=1e9, description="deceleration, counts/s²")
+    SD: float = Field(1e7, gt=0, le=1e9, description="stop deceleration (ST), counts/s²")
+    SF: int = Field(50, ge=0, le=1000, description="smoothing, ms")
+
+
+class DriveConfig(_Model):
+    name: str
+    port: str = Field(..., min_length=1, description="serial port or URL: /dev/ttyUSB0, COM3, a pty, elmosim://")
+    baud: int = Field(57600, gt=0, le=921600)
+    timeout_s: float = Field(0.2, gt=0, le=10)
+    counts_per_rev: int = Field(DEFAULT_COUNTS_PER_REV, gt=0)
+    direction: Literal[1, -1] = 1
+    expect_firmware: str = Field("Whistle", description="VR must contain this text")
+    gains: GainsConfig = Field(default_factory=GainsConfig)
+    profile: ProfileConfig = Field(default_factory=ProfileConfig)
+
+
+class FsmConfig(_Model):
+    source: Literal["nidaqmx", "sim", "socket", "none"] = "sim"
+    device: str = "Dev1"
+    channels: str = "ai0:5"
+    rate_hz: float = Field(5000.0, gt=0, le=41667.0, description="per channel; PCI-6221: 250 kS/s aggregate")
+    block_s: float = Field(0.05, gt=0, le=1.0)
+    socket: Optional[str] = Field(None, description="host:port of a simulated DAQ (source: socket)")
+    calibration: Optional[Path] = None
+    tare: Optional[Path] = None
+
+
+class SafetyConfig(_Model):
+    """Limits checked before anything moves and while running (DESIGN §5)."""
+
+    max_frequency_hz: float = Field(4.0, gt=0, le=7.0, description="the wing breaks above 4 Hz (report §6)")
+    max_phase_deg: float = Field(15.0, ge=0, le=45.0)
+    peak_current_a: float = Field(10.0, gt=0, le=10.0, description="Whistle 5/60: 10 A for < 1 s")
+    peak_duration_s: float = Field(1.0, gt=0, le=3.0)
+    continuous_current_a: float = Field(5.0, gt=0, le=5.0)
+    max_position_error_counts: int = Field(4000, gt=0, le=400000, description="ER[3]; 4000 counts = 40°")
+    max_phase_error_deg: float = Field(2.0, gt=0, le=45.0, description="abort when the measured phase is off by more")
+    force_range_n: float = Field(50.0, gt=0, le=50.0)
+    torque_range_nm: float = Field(8.0, gt=0, le=8.0)
+
+
+class SimEffectSpec(_Model):
+    name: str
+    params: dict[str, float] = Field(default_factory=dict)
+
+
+class SimSection(_Model):
+    """Settings of the simulated rig (used with ``backend: sim`` only; the analysis never sees them)."""
+
+    clock: Literal["virtual", "wall"] = "virtual"
+    seed: int = 0
+    truth: Optional[Path] = None
+    effects: list[SimEffectSpec] = Field(default_factory=list)
+    realistic: bool = True
+    latency_us: float = Field(200.0, ge=0)
+    jitter_us: float = Field(100.0, ge=0)
+
+
+class RigConfig(_Model):
+    backend: Literal["hardware", "sim"] = "sim"
+    drives: list[DriveConfig]
+    fsm: FsmConfig = Field(default_factory=FsmConfig)
+    model_params: Optional[Path] = None
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
+    sim: SimSection = Field(default_factory=SimSection)
+
+    @field_validator("drives")
+    @classmethod
+    def _two_drives(cls, v: list[DriveConfig]) -> list[DriveConfig]:
+        if len(v) != 2:
+            raise ValueError(f"the rig has two drives (crank 1 and crank 2); {len(v)} given")
+        if v[0].name == v[1].name:
+            raise ValueError(f"drive names must differ, both are {v[0].name!r}")
+        return v
+
+
+# ------------------------------------------------------------------------------------------ campaign file
+class StepSpec(_Model):
+    """One step of a list campaign."""
+
+    f_hz: float = Field(..., ge=0)
+    phs_deg: float = 0.0
+    dwell_s: float = Field(..., gt=0, le=3600)
+    u_inf_m_s: Optional[float] = Field(None, ge=0, le=40)
+    pitch_deg: Optional[float] = Field(None, ge=-30, le=30)
+
+
+class GridSpec(_Model):
+    """A frequency × phase grid: for each frequency (and wind speed, pitch) the phases run online."""
+
+    f_hz: list[float] = Field(..., min_length=1)
+    phs_deg: list[float] = Field(default_factory=lambda: [0.0], min_length=1)
+    phs_dwell_s: float = Field(5.0, gt=0, le=3600)
+    u_inf_m_s: Optional[list[float]] = None
+    pitch_deg: Optional[list[float]] = None
+
+    @field_validator("f_hz")
+    @classmethod
+    def _positive(cls, v: list[float]) -> list[float]:
+        for f in v:
+            if f < 0:
+                raise ValueError(f"frequency {f} must be >= 0")
+        return v
+
+
+class OperatorSpec(_Model):
+    """Settings the operator makes by hand (wind speed, pitch): the runner prompts and records the answer."""
+
+    prompt: bool = True
+    name: Optional[str] = None
+
+
+class CampaignConfig(_Model):
+    name: str = Field(..., min_length=1)
+    description: str = ""
+    notes: str = ""
+    grid: Optional[GridSpec] = None
+    steps: Optional[list[StepSpec]] = None
+    telemetry_hz: float = Field(200.0, gt=0, le=2000)
+    phase_strategy: Literal["lock", "timed_start"] = "lock"
+    ramp_hz_per_s: float = Field(2.0, gt=0, le=50, description="frequency ramp between steps")
+    settle_s: float = Field(1.0, ge=0, le=60, description="after a ramp, before a step counts")
+    output_dir: Path = Path("runs")
+    operator: OperatorSpec = Field(default_factory=OperatorSpec)
+
+    @model_validator(mode="after")
+    def _grid_or_steps(self) -> "CampaignConfig":
+        if (self.grid is None) == (self.steps is None):
+            raise ValueError("give exactly one of 'grid' or 'steps'")
+        if self.steps is not None and not self.steps:
+            raise ValueError("'steps' is empty")
+        return self
+
+
+# ---------------------------------------------------------------------------------------------- loading
+def _format_errors(exc: ValidationError) -> list[str]:
+    out = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown field (check the spelling)"
+        inp = err.get("input")
+        shown = "" if isinstance(inp, (dict, list)) or err["type"] == "missing" else f" = {inp!r}"
+        out.append(f"{loc}{shown}: {msg}")
+    return out
+
+
+def _read_yaml(path: Path | str) -> Any:
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(str(p), [f"cannot read the file ({exc.strerror or exc})"]) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError(str(p), [f"not valid YAML{where}: {getattr(exc, 'problem', exc)}"]) from None
+    if not isinstance(data, dict):
+        raise ConfigError(str(p), [f"expected a mapping of settings at the top level, got {type(data).__name__}"])
+    return data
+
+
+def _resolve_paths(cfg: BaseModel, base: Path) -> None:
+    """Relative file paths inside a config are relative to the config file's folder."""
+    for name, value in cfg:
+        if isinstance(value, Path) and not value.is_absolute():
+            setattr(cfg, name, (base / value))
+        elif isinstance(value, BaseModel):
+            _resolve_paths(value, base)
+
+
+def parse_rig(data: dict, source: str = "rig config") -> RigConfig:
+    try:
+        return RigConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(source, _format_errors(exc)) from None
+
+
+def parse_campaign(data: dict, source: str = "campaign", safety: SafetyConfig | None = None) -> CampaignConfig:
+    try:
+        camp = CampaignConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(source, _format_errors(exc)) from None
+    if safety is not None:
+        check_campaign_limits(camp, safety, source)
+    return camp
+
+
+def load_rig(path: Path | str) -> RigConfig:
+    p = Path(path)
+    cfg = parse_rig(_read_yaml(p), str(p))
+    _resolve_paths(cfg, p.parent)
+    return cfg
+
+
+def load_campaign(path: Path | str, safety: SafetyConfig | None = None) -> CampaignConfig:
+    p = Path(path)
+    return parse_campaign(_read_yaml(p), str(p), safety)
+
+
+def check_campaign_limits(camp: CampaignConfig, safety: SafetyConfig, source: str = "campaign") -> None:
+    """Every frequency and phase of the campaign within the rig's safety limits, or ConfigError."""
+    problems: list[str] = []
+
+    def check_f(loc: str, f: float) -> None:
+        if f > safety.max_frequency_hz:
+            problems.append(f"{loc} = {f}: above the rig's safety.max_frequency_hz = {safety.max_frequency_hz} "
+                            f"(allowed 0..{safety.max_frequency_hz} Hz)")
+
+    def check_phs(loc: str, p: float) -> None:
+        if abs(p) > safety.max_phase_deg:
+            problems.append(f"{loc} = {p}: beyond the rig's safety.max_phase_deg = {safety.max_phase_deg} "
+                            f"(allowed -{safety.max_phase_deg}..{safety.max_phase_deg} deg)")
+
+    if camp.grid is not None:
+        for i, f in enumerate(camp.grid.f_hz):
+            check_f(f"grid.f_hz.{i}", f)
+        for i, p in enumerate(camp.grid.phs_deg):
+            check_phs(f"grid.phs_deg.{i}", p)
+    for i, s in enumerate(camp.steps or []):
+        check_f(f"steps.{i}.f_hz", s.f_hz)
+        check_phs(f"steps.{i}.phs_deg", s.phs_deg)
+    if problems:
+        raise ConfigError(source, problems)

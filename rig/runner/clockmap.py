@@ -1,0 +1,107 @@
+"""Map a drive's TM counter onto the host clock: a running linear fit that absorbs offset and skew.
+
+Each drive's TM is a free-running 32-bit microsecond counter on its own crystal (tens of ppm off, so two
+drives drift apart by ~0.1°/s of phase at 7 Hz per 40 ppm). Every telemetry read gives a pair
+(TM, host time at which the drive sampled it); a least-squares line ``host_ns = a + b·tm_us`` over a
+sliding window maps any TM onto the host time base. Host times carry serial-latency jitter, which is
+positive and skewed: after a first fit, pairs whose residual exceeds 3 robust sigmas are dropped and the
+line refitted.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+TM_WRAP = 2**32
+
+
+@dataclass(frozen=True)
+class ClockFit:
+    offset_ns: float  # host ns at tm_us = tm_ref_us
+    ns_per_us: float  # 1000 * (1 + skew)
+    tm_ref_us: float
+    residual_ns: float  # RMS residual of the pairs kept
+    n: int
+
+    @property
+    def skew_ppm(self) -> float:
+        """How much faster host time runs than this drive's TM (ppm)."""
+        return (self.ns_per_us / 1000.0 - 1.0) * 1e6
+
+
+class TmUnwrapper:
+    """Unwraps the 32-bit TM counter into a monotonic microsecond count."""
+
+    def __init__(self) -> None:
+        self._last: int | None = None
+        self._wraps = 0
+
+    def __call__(self, tm_us: int) -> int:
+        tm = int(tm_us) % TM_WRAP
+        if self._last is not None and tm < self._last and self._last - tm > TM_WRAP // 2:
+            self._wraps += 1
+        self._last = tm
+        return tm + self._wraps * TM_WRAP
+
+
+class ClockMap:
+    """Running TM → host-ns map of one drive."""
+
+    def __init__(self, window: int = 2000, refit_every: int = 10) -> None:
+        if window < 4:
+            raise ValueError(f"clock-map window must hold at least 4 pairs, got {window}")
+        self._tm: deque[int] = deque(maxlen=window)
+        self._host: deque[int] = deque(maxlen=window)
+        self._unwrap = TmUnwrapper()
+        self._refit_every = max(1, refit_every)
+        self._since_fit = 0
+        self.fit: ClockFit | None = None
+
+    def add(self, tm_us: int, host_ns: int) -> int:
+        """Add a pair; returns the unwrapped TM."""
+        tm = self._unwrap(tm_us)
+        self._tm.append(tm)
+        self._host.append(int(host_ns))
+        self._since_fit += 1
+        if self.fit is None and len(self._tm) >= 4 or self._since_fit >= self._refit_every:
+            self._refit()
+        return tm
+
+    def unwrap(self, tm_us: int) -> int:
+        return self._unwrap(tm_us)
+
+    def _refit(self) -> None:
+        self._since_fit = 0
+        if len(self._tm) < 2:
+            return
+        tm = np.asarray(self._tm, dtype=np.float64)
+        host = np.asarray(self._host, dtype=np.float64)
+        ref = tm[-1]
+        x = tm - ref
+        h0 = host[-1]
+        y = host - h0
+        keep = np.ones(len(x), dtype=bool)
+        for _ in range(2):
+            if keep.sum() < 2 or np.ptp(x[keep]) == 0:
+                return
+            b, a = np.polyfit(x[keep], y[keep], 1)
+            r = y - (a + b * x)
+            mad = np.median(np.abs(r[keep] - np.median(r[keep]))) * 1.4826
+            lim = 3.0 * max(mad, 1.0)
+            new_keep = np.abs(r) <= lim
+            if new_keep.sum() < max(2, len(x) // 2) or np.array_equal(new_keep, keep):
+                break
+            keep = new_keep
+        r = y[keep] - (a + b * x[keep])
+        self.fit = ClockFit(offset_ns=h0 + a, ns_per_us=b, tm_ref_us=ref,
+                            residual_ns=float(np.sqrt(np.mean(r**2))), n=int(keep.sum()))
+
+    def to_host_ns(self, tm_unwrapped_us: float) -> float:
+        """Host time (ns) of an unwrapped TM value. Before two pairs exist, raises."""
+        f = self.fit
+        if f is None:
+            raise RuntimeError("the clock map has no fit yet; add at least 4 (TM, host) pairs")
+        return f.offset_ns + f.ns_per_us * (tm_unwrapped_us - f.tm_ref_us)

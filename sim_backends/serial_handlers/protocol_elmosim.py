@@ -1,0 +1,117 @@
+"""pyserial handler for ``elmosim://NAME``: an in-process simulated drive behind a ``WireLink``.
+
+``serial.serial_for_url("elmosim://sim1", baudrate=57600, timeout=0.1)`` returns one of these once
+``sim_backends`` is imported. Reads wait on the link's clock: with a virtual clock a timeout costs no wall
+time, and bytes appear when the simulated wire delivers them.
+"""
+
+from __future__ import annotations
+
+from serial.serialutil import PortNotOpenError, SerialBase, SerialException
+
+from sim_backends import registry
+from sim_backends.wire import LinkDisconnected
+
+
+class Serial(SerialBase):
+    """A serial port whose other end is a simulated ELMO drive."""
+
+    def open(self) -> None:
+        if self._port is None:
+            raise SerialException("port must be configured before it can be used")
+        if self.is_open:
+            raise SerialException("port already open")
+        url = str(self._port)
+        if not url.lower().startswith(registry.SCHEME + "://"):
+            raise SerialException(f"expected a URL of the form {registry.SCHEME}://NAME, got {url!r}")
+        name = url.split("://", 1)[1]
+        try:
+            self._link = registry.lookup(name)
+        except KeyError as exc:
+            raise SerialException(str(exc.args[0])) from None
+        self.clock = self._link.clock
+        self.is_open = True
+        self._reconfigure_port()
+
+    def _reconfigure_port(self) -> None:
+        pass  # the baud rate is read at each write (a mismatch garbles the line)
+
+    def close(self) -> None:
+        self.is_open = False
+
+    def _check(self) -> None:
+        if not self.is_open:
+            raise PortNotOpenError()
+
+    @property
+    def in_waiting(self) -> int:
+        self._check()
+        try:
+            return self._link.ready_count(self.clock.now_ns())
+        except LinkDisconnected as exc:
+            raise SerialException(str(exc)) from None
+
+    def read(self, size: int = 1) -> bytes:
+        self._check()
+        clock = self.clock
+        start = clock.now_ns()
+        deadline = None if self._timeout is None else start + int(self._timeout * 1e9)
+        out = bytearray()
+        try:
+            while len(out) < size:
+                out += self._link.pop_ready(clock.now_ns(), size - len(out))
+                if len(out) >= size:
+                    break
+                nxt = self._link.next_arrival_ns()
+                if nxt is None:
+                    if deadline is None:
+                        raise SerialException("read() without timeout on a simulated drive that sent nothing")
+                    clock.sleep_until_ns(deadline)
+                    out += self._link.pop_ready(clock.now_ns(), size - len(out))
+                    break
+                if deadline is not None and nxt > deadline:
+                    clock.sleep_until_ns(deadline)
+                    out += self._link.pop_ready(clock.now_ns(), size - len(out))
+                    break
+                clock.sleep_until_ns(nxt)
+        except LinkDisconnected as exc:
+            raise SerialException(str(exc)) from None
+        return bytes(out)
+
+    def write(self, data: bytes) -> int:
+        self._check()
+        data = bytes(data)
+        try:
+            self._link.host_write(data, self.clock.now_ns(), self._baudrate)
+        except LinkDisconnected as exc:
+            raise SerialException(str(exc)) from None
+        return len(data)
+
+    def reset_input_buffer(self) -> None:
+        self._check()
+        try:
+            self._link.discard_ready(self.clock.now_ns())
+        except LinkDisconnected as exc:
+            raise SerialException(str(exc)) from None
+
+    def reset_output_buffer(self) -> None:
+        self._check()
+
+    def flush(self) -> None:
+        self._check()
+
+    @property
+    def cts(self) -> bool:
+        return True
+
+    @property
+    def dsr(self) -> bool:
+        return True
+
+    @property
+    def ri(self) -> bool:
+        return False
+
+    @property
+    def cd(self) -> bool:
+        return True

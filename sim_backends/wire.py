@@ -1,0 +1,211 @@
+"""The RS232 line between a host and a simulated drive: wire time, latency, jitter and faults.
+
+A ``WireLink`` sits between a transport (the in-process pyserial handler or a pty server) and a
+``WhistleDrive``. It computes when each byte reaches the drive and when each byte of the drive's answer
+reaches the host, at 10 bit times per byte each way (8N1), with the drive's transmitter busy while it sends.
+It also injects faults: dropped or corrupted bytes, a stalled reply, a disconnect, and a baud-rate mismatch
+(a host at the wrong baud sees only garbage, which is how ``probe()`` finds the baud).
+
+All times are ns on the link's clock (virtual or real).
+"""
+
+from __future__ import annotations
+
+import random
+import threading
+from collections import deque
+from dataclasses import dataclass
+
+import serial
+
+
+@dataclass
+class WireConfig:
+    """Line settings and fault injection of one link."""
+
+    baud: int = 57600
+    """The drive's baud rate; a host at another rate gets garbage both ways."""
+    emulate_wire_time: bool = True
+    """10 bit times per byte each way; off = infinitely fast line (pure logic tests)."""
+    latency_us: float = 0.0
+    """Fixed delay of every byte towards the host (USB-serial adapters buffer ~0.1–1 ms)."""
+    jitter_us: float = 0.0
+    """Mean of an exponential random extra delay added to each answer of the drive."""
+    drop_prob: float = 0.0
+    """Probability that a byte is lost, per byte and direction."""
+    corrupt_prob: float = 0.0
+    """Probability that a byte has one bit flipped, per byte and direction."""
+    seed: int | None = 0
+
+    def validate(self) -> "WireConfig":
+        if self.baud <= 0:
+            raise ValueError(f"wire baud must be positive, got {self.baud}")
+        for name in ("drop_prob", "corrupt_prob"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"wire {name} must be within [0, 1], got {v}")
+        for name in ("latency_us", "jitter_us"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"wire {name} must be >= 0, got {getattr(self, name)}")
+        return self
+
+
+@dataclass
+class WireStats:
+    host_bytes: int = 0
+    drive_bytes: int = 0
+    dropped: int = 0
+    corrupted: int = 0
+
+
+class LinkDisconnected(serial.SerialException):
+    """The simulated cable was pulled."""
+
+
+class WireLink:
+    """One host <-> drive line. Thread-safe."""
+
+    def __init__(self, drive, config: WireConfig | None = None, clock=None) -> None:
+        self.drive = drive
+        self.config = (config or WireConfig()).validate()
+        self.clock = clock
+        self.stats = WireStats()
+        self.connected = True
+        self._rng = random.Random(self.config.seed)
+        self._lock = threading.Lock()
+        self._to_host: deque[tuple[int, int]] = deque()  # (arrival_ns, byte)
+        self._host_tx_free = 0
+        self._drive_tx_free = 0
+        self._last_arrival = 0
+        self._stall_until = 0
+        self._byte_ns = int(round(10e9 / self.config.baud)) if self.config.emulate_wire_time else 0
+        self._latency_ns = int(self.config.latency_us * 1000)
+        delay_us = getattr(getattr(drive, "config", None), "processing_delay_us", 0.0) or 0.0
+        self._processing_ns = int(delay_us * 1000)
+
+    # ------------------------------------------------------------------ faults
+    def disconnect(self) -> None:
+        """Pull the cable: every later read or write of the host fails."""
+        with self._lock:
+            self.connected = False
+            self._to_host.clear()
+
+    def reconnect(self) -> None:
+        with self._lock:
+            self.connected = True
+
+    def stall(self, seconds: float, t_ns: int | None = None) -> None:
+        """Hold every answer due in the next ``seconds`` until the stall ends (a drive busy elsewhere)."""
+        now = self._now(t_ns)
+        with self._lock:
+            self._stall_until = max(self._stall_until, now + int(seconds * 1e9))
+
+    def set_faults(self, *, drop_prob: float | None = None, corrupt_prob: float | None = None) -> None:
+        with self._lock:
+            if drop_prob is not None:
+                self.config.drop_prob = drop_prob
+            if corrupt_prob is not None:
+                self.config.corrupt_prob = corrupt_prob
+            self.config.validate()
+
+    # ------------------------------------------------------------------ host side
+    def host_write(self, data: bytes, t_ns: int | None = None, host_baud: int | None = None) -> int:
+        """The host sends ``data`` starting at ``t_ns``. Returns when its last byte has left the host."""
+        now = self._now(t_ns)
+        with self._lock:
+            if not self.connected:
+                raise LinkDisconnected("simulated drive disconnected (cable pulled)")
+            mismatch = host_baud is not None and int(host_baud) != self.config.baud
+            t = max(now, self._host_tx_free)
+            for b in data:
+                t += self._byte_ns
+                self.stats.host_bytes += 1
+                framing = False
+                if mismatch:
+                    b, framing = _garble(b), True
+                else:
+                    b, lost = self._line_fault(b)
+                    if lost:
+                        continue
+                    framing = b > 127
+                out = self.drive.receive_byte(b, t, framing_error=framing)
+                if out:
+                    self._queue_from_drive(out, t, mismatch)
+            self._host_tx_free = t
+            return t
+
+    def pop_ready(self, t_ns: int | None = None, max_bytes: int | None = None) -> bytes:
+        """Bytes that have reached the host by ``t_ns`` (at most ``max_bytes``)."""
+        now = self._now(t_ns)
+        with self._lock:
+            if not self.connected:
+                raise LinkDisconnected("simulated drive disconnected (cable pulled)")
+            out = bytearray()
+            q = self._to_host
+            while q and q[0][0] <= now and (max_bytes is None or len(out) < max_bytes):
+                out.append(q.popleft()[1])
+            return bytes(out)
+
+    def ready_count(self, t_ns: int | None = None) -> int:
+        now = self._now(t_ns)
+        with self._lock:
+            if not self.connected:
+                raise LinkDisconnected("simulated drive disconnected (cable pulled)")
+            n = 0
+            for arrival, _ in self._to_host:
+                if arrival > now:
+                    break
+                n += 1
+            return n
+
+    def next_arrival_ns(self) -> int | None:
+        with self._lock:
+            return self._to_host[0][0] if self._to_host else None
+
+    def discard_ready(self, t_ns: int | None = None) -> int:
+        """Flush what has reached the host's input buffer (bytes still on the wire stay)."""
+        return len(self.pop_ready(t_ns))
+
+    # ------------------------------------------------------------------ internals
+    def _now(self, t_ns: int | None) -> int:
+        if t_ns is not None:
+            return int(t_ns)
+        if self.clock is None:
+            raise ValueError("WireLink without a clock needs explicit times")
+        return self.clock.now_ns()
+
+    def _line_fault(self, b: int) -> tuple[int, bool]:
+        cfg = self.config
+        if cfg.drop_prob and self._rng.random() < cfg.drop_prob:
+            self.stats.dropped += 1
+            return b, True
+        if cfg.corrupt_prob and self._rng.random() < cfg.corrupt_prob:
+            self.stats.corrupted += 1
+            b ^= 1 << self._rng.randrange(8)
+        return b, False
+
+    def _queue_from_drive(self, out: bytes, t_ns: int, garble: bool) -> None:
+        """Schedule the drive's answer bytes, produced at ``t_ns``, on the drive->host line."""
+        jitter = 0
+        if self.config.jitter_us > 0 and len(out) > 1:
+            jitter = int(self._rng.expovariate(1.0 / self.config.jitter_us) * 1000)
+        for i, b in enumerate(out):
+            ready = t_ns if i == 0 else t_ns + self._processing_ns + jitter
+            ready = max(ready, self._stall_until)
+            depart = max(ready, self._drive_tx_free)
+            self._drive_tx_free = depart + self._byte_ns
+            arrival = max(self._drive_tx_free + self._latency_ns, self._last_arrival)
+            self._last_arrival = arrival
+            self.stats.drive_bytes += 1
+            if garble:
+                b = _garble(b)
+            else:
+                b, lost = self._line_fault(b)
+                if lost:
+                    continue
+            self._to_host.append((arrival, b))
+
+
+def _garble(b: int) -> int:
+    """What a byte looks like to a receiver at the wrong baud rate (never a valid 7-bit character)."""
+    return ((b * 37 + 0x5B) & 0x7F) | 0x80
