@@ -45,6 +45,8 @@ DEFAULT_BAUD = 57600
 PROBE_BAUDS = (57600, 115200, 19200, 38400, 9600)
 # After a final reply that may be the error byte of a '<err>;?' reply, wait this many byte times for the '?'.
 SEMIQ_GRACE_BYTES = 3
+# Error codes a corrupted byte can cause in a well-formed query: retried for idempotent lines only.
+NOISE_CODES = frozenset({codes.EC_COMMUNICATION, codes.EC_SYNTAX, codes.EC_BAD_COMMAND, codes.EC_BAD_NUMBER_FORMAT})
 
 
 @dataclass(frozen=True)
@@ -87,8 +89,23 @@ class DriveStats:
     bytes_read: int = 0
 
 
+@dataclass
+class _InFlight:
+    """A line written whose replies are still to be read."""
+
+    parser: ReplyParser
+    command_text: str
+    t_write_ns: int
+    deadline_ns: int
+    received: bytearray = field(default_factory=bytearray)
+
+
 def _name(key: Command) -> str:
     return key.mnemonic if key.index is None else f"{key.mnemonic}[{key.index}]"
+
+
+def _sample(cmds: Sequence[Command], replies: Sequence[Reply], t_write_ns: int, t_done_ns: int) -> Sample:
+    return Sample({_name(c): parse_value(r.value) for c, r in zip(cmds, replies)}, t_write_ns, t_done_ns)
 
 
 def _as_command(item: str | Command) -> Command:
@@ -170,8 +187,9 @@ class ElmoDrive:
                 try:
                     self._raise_on_error(replies)
                 except ElmoError as exc:
-                    # line noise reported by the drive itself: harmless to repeat a query
-                    if exc.code == codes.EC_COMMUNICATION and attempt + 1 < attempts:
+                    # line noise reported by the drive itself (or a query garbled on its way so that it
+                    # no longer parses): harmless to repeat an idempotent query
+                    if exc.code in NOISE_CODES and attempt + 1 < attempts:
                         last_exc = exc
                         continue
                     raise
@@ -185,6 +203,9 @@ class ElmoDrive:
         raise last_exc
 
     def _exchange(self, commands: Sequence[Command]) -> tuple[list[Reply], int, int]:
+        return self._receive(self._send(commands))
+
+    def _send(self, commands: Sequence[Command]) -> "_InFlight":
         texts = [c.text for c in commands]
         line = encode_line(commands)
         port = self.port
@@ -197,10 +218,11 @@ class ElmoDrive:
             raise ElmoConnectionError(self.name, f"write failed ({exc}); is the cable connected?") from exc
         self.stats.transactions += 1
         self.stats.bytes_written += len(line)
-        parser = ReplyParser(texts, echo=self.echo)
-        received = bytearray()
-        deadline = t_write + int(self.timeout_s * 1e9)
-        command_text = "".join(texts)
+        return _InFlight(ReplyParser(texts, echo=self.echo), "".join(texts), t_write,
+                         t_write + int(self.timeout_s * 1e9))
+
+    def _receive(self, f: "_InFlight") -> tuple[list[Reply], int, int]:
+        parser, command_text, received = f.parser, f.command_text, f.received
         while not parser.done:
             chunk = self._read_some(command_text, received)
             if chunk:
@@ -209,7 +231,7 @@ class ElmoDrive:
                     parser.feed(chunk)
                 except ProtocolViolation as exc:
                     raise ElmoProtocolError(str(exc), command_text, bytes(received), self.name) from None
-            elif self.clock.now_ns() >= deadline:
+            elif self.clock.now_ns() >= f.deadline_ns:
                 raise ElmoTimeout(command_text, self.timeout_s, bytes(received), self.name)
         if parser.pending_semiq:
             # '<err>;?' order: the '?' may still be on its way
@@ -225,7 +247,7 @@ class ElmoDrive:
                     break
         t_done = self.clock.now_ns()
         self.stats.bytes_read += len(received)
-        return parser.replies, t_write, t_done
+        return parser.replies, f.t_write_ns, t_done
 
     def _read_some(self, command_text: str, received: bytearray) -> bytes:
         try:
@@ -310,7 +332,7 @@ class ElmoDrive:
             if not c.is_query:
                 raise ValueError(f"read() takes queries only; {c.text!r} is an action or assignment")
         replies, t_w, t_d = self._transact_timed(cmds)
-        return Sample({_name(c): parse_value(r.value) for c, r in zip(cmds, replies)}, t_w, t_d)
+        return _sample(cmds, replies, t_w, t_d)
 
     # ------------------------------------------------------------------ typed helpers
     def motor_on(self) -> None:
@@ -556,6 +578,10 @@ def probe(url: str, bauds: Sequence[int] = PROBE_BAUDS, timeout_s: float = 0.15)
         drive = ElmoDrive(port=port, name=url, timeout_s=timeout_s, retries=0)
         try:
             try:
+                # a first terminator ends whatever half message the drive holds (e.g. garbage from a
+                # probe at the wrong baud); its answer is dropped. The second must come back as a bare echo.
+                port.write(b";")
+                _read_for(drive, 64, 0.02)
                 port.reset_input_buffer()
                 port.write(b";")
                 echo = _read_for(drive, 1, timeout_s)
@@ -587,3 +613,68 @@ def _read_for(drive: ElmoDrive, n: int, timeout_s: float) -> bytes:
     except (serial.SerialException, OSError):
         pass
     return bytes(got)
+
+
+def transact_concurrently(
+    jobs: Sequence[tuple["ElmoDrive", Sequence[str | Command]]],
+) -> list[Sample | ElmoException]:
+    """One line to each of several drives, written back to back, then all replies read.
+
+    The lines travel on separate serial ports at the same time, so two drives cost one round trip, not
+    two — from a single thread, deterministic on a virtual clock. Entries of the result are a ``Sample`` or
+    the exception that drive raised (a failed idempotent line is retried alone, as ``transact`` would).
+    Locks are always released.
+    """
+    cmd_lists = [[_as_command(c) for c in cmds] for _, cmds in jobs]
+    results: list[Sample | ElmoException | None] = [None] * len(jobs)
+    inflight: list[_InFlight | None] = [None] * len(jobs)
+    locked: list[bool] = [False] * len(jobs)
+    try:
+        for i, ((drive, _), cmds) in enumerate(zip(jobs, cmd_lists)):
+            if drive._closed:
+                results[i] = ElmoConnectionError(drive.name, "the drive object is closed; open a new ElmoDrive")
+                continue
+            drive._lock.acquire()
+            locked[i] = True
+            try:
+                inflight[i] = drive._send(cmds)
+            except ElmoException as exc:
+                results[i] = exc
+        for i, ((drive, _), cmds) in enumerate(zip(jobs, cmd_lists)):
+            f = inflight[i]
+            if f is None:
+                continue
+            try:
+                replies, t_w, t_d = drive._receive(f)
+            except (ElmoTimeout, ElmoProtocolError) as exc:
+                if isinstance(exc, ElmoTimeout):
+                    drive.stats.timeouts += 1
+                else:
+                    drive.stats.protocol_errors += 1
+                drive._drain()
+                results[i] = exc
+                continue
+            except ElmoException as exc:
+                results[i] = exc
+                continue
+            try:
+                drive._raise_on_error(replies)
+            except ElmoException as exc:
+                results[i] = exc
+                continue
+            results[i] = _sample(cmds, replies, t_w, t_d)
+    finally:
+        for i, (drive, _) in enumerate(jobs):
+            if locked[i]:
+                drive._lock.release()
+    # retry failed idempotent lines one by one (the normal path with its retries)
+    for i, ((drive, _), cmds) in enumerate(zip(jobs, cmd_lists)):
+        r = results[i]
+        if isinstance(r, (ElmoTimeout, ElmoProtocolError)) and all(c.idempotent for c in cmds) and drive.retries:
+            drive.stats.retries += 1
+            try:
+                replies, t_w, t_d = drive._transact_timed(cmds)
+                results[i] = _sample(cmds, replies, t_w, t_d)
+            except ElmoException as exc:
+                results[i] = exc
+    return results  # type: ignore[return-value]

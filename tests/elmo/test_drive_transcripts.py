@@ -6,7 +6,7 @@ Replies follow ``shared/reference/elmo-simpliq-protocol.md``: echo, value, ``;``
 
 import pytest
 
-from drivers.elmo import ElmoDrive, ElmoError, ElmoProtocolError, ElmoTimeout
+from drivers.elmo import Command, ElmoDrive, ElmoError, ElmoProtocolError, ElmoTimeout
 from drivers.elmo.errors import ElmoConnectionError
 from tests.support.scripted_port import Disconnect, ScriptedPort
 
@@ -257,3 +257,42 @@ def test_read_refuses_assignments():
     d, _ = drive_for([])
     with pytest.raises(ValueError, match="queries only"):
         d.read("BG")
+
+
+# --- two drives, one thread --------------------------------------------------------------------------------
+def test_transact_concurrently_writes_both_lines_before_reading():
+    from drivers.elmo.drive import transact_concurrently
+
+    order = []
+
+    class Recording(ScriptedPort):
+        def write(self, data):
+            order.append(("write", self.port))
+            return super().write(data)
+
+        def read(self, size=1):
+            order.append(("read", self.port))
+            return super().read(size)
+
+    p1 = Recording([(b"PX;TM;", b"PX;1;TM;10;")])
+    p1.port = "one"
+    p2 = Recording([(b"JV=1000;BG;PX;TM;", b"JV=1000;;BG;;PX;2;TM;20;")])
+    p2.port = "two"
+    d1, d2 = ElmoDrive(port=p1, name="one"), ElmoDrive(port=p2, name="two")
+    s1, s2 = transact_concurrently([(d1, ["PX", "TM"]),
+                                    (d2, [Command("JV", None, 1000), Command("BG"), "PX", "TM"])])
+    assert s1["PX"] == 1 and s2["TM"] == 20
+    assert order.index(("write", "two")) < order.index(("read", "one"))
+    assert not d1._lock.locked() and not d2._lock.locked()
+
+
+def test_transact_concurrently_reports_each_drives_error_and_releases_locks():
+    from drivers.elmo.drive import transact_concurrently
+
+    p1 = ScriptedPort([(b"PX;", b"PX;7;")])
+    p2 = ScriptedPort([(b"BG;", b"BG;:?;"), ok(b"EC;", b"58")])
+    d1, d2 = ElmoDrive(port=p1, name="one"), ElmoDrive(port=p2, name="two")
+    r1, r2 = transact_concurrently([(d1, ["PX"]), (d2, [Command("BG")])])
+    assert r1["PX"] == 7
+    assert isinstance(r2, ElmoError) and r2.code == 58
+    assert not d1._lock.locked() and not d2._lock.locked()
