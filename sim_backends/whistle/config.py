@@ -1,0 +1,84 @@
+"""Settings of one simulated ELMO Whistle drive (the simulator's own; the host code is never told them)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+ERROR_ORDERS = ("qsemi", "semiq")
+
+
+@dataclass
+class WhistleConfig:
+    """One simulated Whistle 5/60 drive.
+
+    Times are true (simulation) time unless said otherwise; the drive's own crystal runs at
+    ``1 + tm_skew_ppm * 1e-6`` times true time, and its TM counter, loop period, speeds and profiles are in
+    that drive time.
+    """
+
+    name: str = "drive1"
+    counts_per_rev: int = 36000
+    """Encoder counts per crank revolution (500 CPT x 4 x 18 gearbox: 100 counts = 1 deg)."""
+    loop_rate_hz: float = 4000.0
+    """Speed/position loop rate in drive time, >= 4000."""
+    tm_skew_ppm: float = 0.0
+    """The drive's crystal: drive time = true time * (1 + skew * 1e-6)."""
+    tm_offset_us: int = 0
+    """TM (microseconds) at true time 0."""
+    echo: bool = True
+    """EO at power-up."""
+    error_order: str = "qsemi"
+    """Error reply framing: ``"qsemi"`` -> ``<errbyte>?;``, ``"semiq"`` -> ``<errbyte>;?``."""
+    firmware: str = "Whistle 01.01.16.00 (rig simulator)"
+    """The VR reply."""
+    serial_number: tuple[int, int, int, int] = (0x9A, 0x3A1, 0x10, 100001)
+    """SN[1..4]: vendor id, product code, revision, serial number."""
+    hw_peak_current_a: float = 10.0
+    """Whistle 5/60: I_peak 10 A (for < 1 s)."""
+    hw_cont_current_a: float = 5.0
+    """Whistle 5/60: I_cont 5 A."""
+    processing_delay_us: float = 0.0
+    """Terminator received -> reply starts (the host-side wire layer adds it)."""
+    max_line_chars: int = 128
+    """A longer message (characters before its terminator) is answered with EC 97."""
+    current_loop_tau_s: float = 0.0
+    """First-order lag of the current loop (0: ideal, current = command)."""
+    vx_window_samples: int = 16
+    """VX = counts moved over this many loop samples / their duration in drive time (4 ms at 4 kHz)."""
+    log_commands: bool = True
+    """Keep ``WhistleDrive.log`` (time, command, reply) of every executed command."""
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the field and its allowed range."""
+        if not self.name:
+            raise ValueError("WhistleConfig.name must not be empty")
+        if not 1 <= int(self.counts_per_rev) <= 2**30:
+            raise ValueError(f"WhistleConfig.counts_per_rev must be within 1..2**30, got {self.counts_per_rev}")
+        if not 4000.0 <= float(self.loop_rate_hz) <= 100000.0:
+            raise ValueError(f"WhistleConfig.loop_rate_hz must be within 4000..100000 Hz, got {self.loop_rate_hz}")
+        if not -1000.0 <= float(self.tm_skew_ppm) <= 1000.0:
+            raise ValueError(f"WhistleConfig.tm_skew_ppm must be within -1000..1000 ppm, got {self.tm_skew_ppm}")
+        if not 0 <= int(self.tm_offset_us) < 2**32:
+            raise ValueError(f"WhistleConfig.tm_offset_us must be within 0..2**32-1, got {self.tm_offset_us}")
+        if self.error_order not in ERROR_ORDERS:
+            raise ValueError(f"WhistleConfig.error_order must be one of {ERROR_ORDERS}, got {self.error_order!r}")
+        if not all(32 <= ord(c) < 127 and c not in ";\r" for c in self.firmware):
+            raise ValueError("WhistleConfig.firmware must be printable ASCII without ';' or CR")
+        if len(self.serial_number) != 4:
+            raise ValueError(f"WhistleConfig.serial_number must have 4 entries, got {len(self.serial_number)}")
+        if not 0.0 < float(self.hw_cont_current_a) <= float(self.hw_peak_current_a) <= 1000.0:
+            raise ValueError(
+                "WhistleConfig currents must satisfy 0 < hw_cont_current_a <= hw_peak_current_a <= 1000 A, got "
+                f"cont={self.hw_cont_current_a}, peak={self.hw_peak_current_a}"
+            )
+        if not 0.0 <= float(self.processing_delay_us) <= 1e6:
+            raise ValueError(f"WhistleConfig.processing_delay_us must be within 0..1e6, got {self.processing_delay_us}")
+        if not 8 <= int(self.max_line_chars) <= 4096:
+            raise ValueError(f"WhistleConfig.max_line_chars must be within 8..4096, got {self.max_line_chars}")
+        if not 0.0 <= float(self.current_loop_tau_s) <= 0.1:
+            raise ValueError(f"WhistleConfig.current_loop_tau_s must be within 0..0.1 s, got {self.current_loop_tau_s}")
+        if not 1 <= int(self.vx_window_samples) <= 4096:
+            raise ValueError(f"WhistleConfig.vx_window_samples must be within 1..4096, got {self.vx_window_samples}")

@@ -1,0 +1,620 @@
+"""The simulated ELMO Whistle's command interpreter: bytes in, bytes out, per the SimplIQ RS232 protocol
+(``shared/reference/elmo-simpliq-protocol.md``; behaviour choices in ``docs/simulated_whistle.md``).
+
+Every received character is echoed at once (EO=1). On a terminator (``;`` or CR) the message before it is
+executed at that instant (the runtime is first advanced to it) and answered with ``value;`` or the error
+reply ``<errbyte>?;`` (``<errbyte>;?`` with ``error_order="semiq"``). Messages are independent: an error in one
+command of a line does not affect the following ones.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import threading
+from typing import TYPE_CHECKING
+
+from drivers.elmo import codes
+from sim_backends.whistle import scaling
+from sim_backends.whistle.config import WhistleConfig
+from sim_backends.whistle.errors import CommandError
+from sim_backends.whistle.expressions import INT32_MAX, INT32_MIN, evaluate
+from sim_backends.whistle.params import CMD, INT, PARAMS, REAL, STR, ParamSpec
+from sim_backends.whistle.recorder import (RR_ARMED, RR_NO_DATA, RR_READY, RR_RECORDING, RR_WAIT_BG,
+                                           Recorder, signals_in_mask)
+from sim_backends.whistle.servo import IDLE, NEVER, Servo
+
+if TYPE_CHECKING:  # pragma: no cover
+    from sim_backends.runtime import SimRuntime
+
+TERMINATORS = (0x3B, 0x0D)  # ';' and CR
+_WHITESPACE = str.maketrans("", "", " \t\n")
+GS2_ALLOWED = (0, 2, 64)
+PL2_MAX_S = 1.0  # Whistle 5/60: the peak current lasts < 1 s
+SV_FLASH_CYCLES_WARN = 10000
+
+
+def format_real(x: float) -> str:
+    """A real as the simulated drive prints it: the float32 value with up to 7 significant digits and
+    always a decimal point (``150.0``, ``0.55``, ``-1.25e-05`` -> ``-1.25e-05`` keeps its point as ``1.25``;
+    ``1e-08`` -> ``1.0e-08``)."""
+    if not math.isfinite(x):
+        x = 0.0
+    x = max(-3.4e38, min(3.4e38, x))
+    x = struct.unpack("<f", struct.pack("<f", x))[0]
+    s = f"{x:.7g}"
+    if "e" in s:
+        mant, exp = s.split("e")
+        if "." not in mant:
+            mant += ".0"
+        return f"{mant}e{exp}"
+    if "." not in s:
+        s += ".0"
+    return s
+
+
+def round_half_away(x: float) -> int:
+    return int(math.floor(x + 0.5)) if x >= 0 else -int(math.floor(-x + 0.5))
+
+
+def wrap_int32(v: int) -> int:
+    return ((int(v) + 2**31) & 0xFFFFFFFF) - 2**31
+
+
+class WhistleDrive:
+    """One simulated drive. ``runtime`` supplies time (``advance_to``, ``t0_ns``, ``period_ns``, ``lock``)."""
+
+    def __init__(self, config: WhistleConfig, runtime: "SimRuntime", axis: int) -> None:
+        config.validate()
+        self.config = config
+        self.runtime = runtime
+        self.axis = int(axis)
+        self.servo = Servo(config.counts_per_rev, config.loop_rate_hz, config.tm_skew_ppm,
+                           config.vx_window_samples, config.current_loop_tau_s)
+        self.servo.bt_cb = self._bt_fire
+        self.recorder = Recorder()
+        self.recorder.servo = self.servo
+        self._lock = getattr(runtime, "lock", None) or threading.RLock()
+        self._skew = float(config.tm_skew_ppm) * 1e-6
+        self._skew_ppm = float(config.tm_skew_ppm)
+        self._tm_offset_us = int(config.tm_offset_us)
+        self.echo = bool(config.echo)
+        self._err_tail = b"?;" if config.error_order == "qsemi" else b";?"
+        self._buf: list[str] = []
+        self._corrupt = False
+        self._overflow = False
+        self._ec = 0
+        self._now_ns = 0
+        self._last_motion: str | None = None
+        self._py_offset = 0
+        self.sv_count = 0
+        self.internal_errors = 0
+        self.log: list[tuple[int, str, str]] = []
+        self.values: dict[tuple[str, int | None], int | float] = {}
+        for spec in PARAMS.values():
+            if not spec.stored:
+                continue
+            if spec.index is None:
+                self.values[(spec.name, None)] = spec.default_for(None)
+            else:
+                for i in range(spec.index[0], spec.index[1] + 1):
+                    self.values[(spec.name, i)] = spec.default_for(i)
+        self.values[("CL", 1)] = float(config.hw_cont_current_a)
+        self.values[("PL", 1)] = float(config.hw_peak_current_a)
+        self.values[("UM", None)] = codes.UM_POSITION
+        self.values[("EO", None)] = 1 if self.echo else 0
+        self._apply_gains()
+        self._apply_limits()
+        self.servo.set_smoothing(int(self.values[("SF", None)]))
+
+    # ================================================================== bytes in, bytes out
+    def receive_byte(self, b: int, t_ns: int, framing_error: bool = False) -> bytes:
+        """One byte from the host at true time ``t_ns``; returns what the drive transmits in answer."""
+        with self._lock:
+            try:
+                b = int(b)
+                if framing_error or not 0 <= b <= 127:
+                    self._corrupt = True  # the UART drops the byte; the message is answered with EC 32
+                    return b""
+                out = bytes((b,)) if self.echo else b""
+                if b in TERMINATORS:
+                    return out + self._end_of_message(int(t_ns))
+                if len(self._buf) >= self.config.max_line_chars:
+                    self._overflow = True
+                else:
+                    self._buf.append(chr(b))
+                return out
+            except Exception:  # never raise to the wire layer
+                self.internal_errors += 1
+                self._buf = []
+                self._corrupt = self._overflow = False
+                return self._error_bytes(codes.EC_NO_INTERPRETER_MEANING)
+
+    def receive(self, data: bytes, t_ns: int) -> bytes:
+        """All of ``data`` arriving at the same instant (a convenience for tests)."""
+        out = bytearray()
+        for b in bytes(data):
+            out += self.receive_byte(b, t_ns)
+        return bytes(out)
+
+    def _end_of_message(self, t_ns: int) -> bytes:
+        raw = "".join(self._buf)
+        corrupt, overflow = self._corrupt, self._overflow
+        self._buf = []
+        self._corrupt = self._overflow = False
+        text = raw.translate(_WHITESPACE)
+        if corrupt:
+            return self._reply_error(t_ns, raw, codes.EC_COMMUNICATION)
+        if overflow:
+            return self._reply_error(t_ns, raw, codes.EC_RX_OVERFLOW)
+        if not text:
+            return b""  # a bare terminator is echoed and ignored
+        try:
+            self.runtime.advance_to(t_ns)
+        except Exception:
+            self.internal_errors += 1
+        self._now_ns = t_ns
+        try:
+            value = self._execute(text)
+        except CommandError as exc:
+            return self._reply_error(t_ns, raw, exc.code)
+        except Exception:
+            self.internal_errors += 1
+            return self._reply_error(t_ns, raw, codes.EC_NO_INTERPRETER_MEANING)
+        reply = value.encode("latin-1", "replace") + b";"
+        if self.config.log_commands:
+            self.log.append((t_ns, raw, value + ";"))
+        return reply
+
+    def _error_bytes(self, code: int) -> bytes:
+        return bytes((code & 0x7F,)) + self._err_tail
+
+    def _reply_error(self, t_ns: int, raw: str, code: int) -> bytes:
+        self._ec = code
+        reply = self._error_bytes(code)
+        if self.config.log_commands:
+            self.log.append((t_ns, raw, reply.decode("latin-1")))
+        return reply
+
+    # ================================================================== parsing
+    def _execute(self, s: str) -> str:
+        j = 0
+        n = len(s)
+        while j < n and s[j].isalpha():
+            j += 1
+        if j == 0:
+            raise CommandError(codes.EC_SYNTAX, f"a command starts with a two-letter mnemonic, got {s[:8]!r}")
+        name = s[:j].upper()
+        spec = PARAMS.get(name) if j == 2 else None
+        if spec is None:
+            raise CommandError(codes.EC_BAD_COMMAND, f"unknown mnemonic {s[:j]!r}")
+        rest = s[j:]
+        index = None
+        if rest.startswith("["):
+            close = rest.find("]")
+            idx_text = rest[1:close] if close > 0 else ""
+            if close < 0 or not idx_text.isdigit() or len(idx_text) > 6:
+                raise CommandError(codes.EC_SYNTAX, "an index is a decimal integer in brackets")
+            index = int(idx_text)
+            rest = rest[close + 1:]
+        self._check_index(spec, index)
+        if not rest:
+            if spec.kind == CMD:
+                self._command(name)
+                return ""
+            if not spec.readable:
+                raise CommandError(codes.EC_SYNTAX, f"{name} needs '=value'")
+            return self._format(spec, self._get(name, index))
+        if rest[0] != "=":
+            raise CommandError(codes.EC_SYNTAX, f"expected '=' or a terminator after {name}, got {rest[:8]!r}")
+        if spec.kind == CMD or not spec.writable:
+            raise CommandError(codes.EC_CANNOT_ASSIGN, f"{name} cannot be assigned")
+        expr = rest[1:]
+        if not expr:
+            raise CommandError(codes.EC_EMPTY_ASSIGN, f"{name}= without a value")
+        value = self._coerce(spec, evaluate(expr, self._lookup))
+        out = self._set(name, index, value)
+        return out or ""
+
+    @staticmethod
+    def _check_index(spec: ParamSpec, index: int | None) -> None:
+        if spec.index is None:
+            if index is not None:
+                raise CommandError(codes.EC_BAD_INDEX, f"{spec.name} takes no index")
+        elif index is None or not spec.index[0] <= index <= spec.index[1]:
+            raise CommandError(codes.EC_BAD_INDEX, f"{spec.name} index must be within {spec.index}")
+
+    def _lookup(self, name: str, index: int | None):
+        spec = PARAMS.get(name)
+        if spec is None:
+            raise CommandError(codes.EC_BAD_COMMAND, f"unknown mnemonic {name!r} in an expression")
+        self._check_index(spec, index)
+        if spec.kind in (CMD, STR) or not spec.readable:
+            raise CommandError(codes.EC_NO_INTERPRETER_MEANING, f"{name} has no numeric value")
+        return self._get(name, index)
+
+    @staticmethod
+    def _coerce(spec: ParamSpec, v):
+        if spec.kind == INT:
+            if isinstance(v, float):
+                if not math.isfinite(v) or abs(v) > 2**33:
+                    raise CommandError(codes.EC_OUT_OF_RANGE, f"{spec.name}={v}")
+                v = round_half_away(v)
+        else:
+            v = float(v)
+        if not spec.lo <= v <= spec.hi:
+            raise CommandError(codes.EC_OUT_OF_RANGE, f"{spec.name}={v} outside [{spec.lo}, {spec.hi}]")
+        return v
+
+    @staticmethod
+    def _format(spec: ParamSpec, v) -> str:
+        if spec.kind == STR:
+            return str(v)
+        if spec.kind == REAL:
+            return format_real(float(v))
+        return str(int(v))
+
+    # ================================================================== values
+    def _get(self, name: str, index: int | None):
+        g = _GETTERS.get(name)
+        if g is not None:
+            return g(self, index)
+        return self.values[(name, index)]
+
+    def _v(self, name: str, index: int | None = None):
+        return self.values[(name, index)]
+
+    def _motion_status(self) -> int:
+        sv = self.servo
+        if not sv.motor_on:
+            return codes.MS_STATIONARY_OR_OFF
+        if sv.mode != IDLE:
+            return codes.MS_PROFILER_ACTIVE
+        if sv.um == codes.UM_TORQUE:
+            return codes.MS_STATIONARY_OR_OFF
+        if sv.um == codes.UM_POSITION and abs(sv.p_ref - sv.px) > self._v("TR", 1):
+            return codes.MS_STATIONARY_OR_OFF
+        return codes.MS_STABILISED
+
+    def _sr(self) -> int:
+        sv = self.servo
+        rs = self.recorder.state
+        rec = {RR_NO_DATA: 0, RR_WAIT_BG: 1, RR_ARMED: 1, RR_RECORDING: 2, RR_READY: 3}[rs]
+        return codes.encode_sr(
+            drive_problem=sv.mf != 0,
+            motor_on=sv.motor_on,
+            motor_failure_latched=sv.mf != 0,
+            unit_mode=sv.um,
+            gain_scheduling=self._v("GS", 2) == 64,
+            current_limited=sv.current_limited and sv.motor_on,
+            motion_status=self._motion_status(),
+            recorder_status=rec,
+            stopped_by_limit=sv.stopped_by_limit,
+        )
+
+    def _set(self, name: str, index: int | None, v) -> str | None:
+        hook = _SETTERS.get(name)
+        if hook is not None:
+            return hook(self, index, v)
+        self.values[(name, index)] = v
+        return None
+
+    # ------------------------------------------------------------------ setters with behaviour
+    def _set_mo(self, index, v) -> None:
+        sv = self.servo
+        if v == 1:
+            if not sv.motor_on:
+                sv.enable()
+        else:
+            sv.disable()
+            self.servo.bt_k = NEVER
+        self.values[("MO", None)] = v
+
+    def _set_um(self, index, v) -> None:
+        sv = self.servo
+        if sv.moving:
+            raise CommandError(codes.EC_NOT_WHILE_MOVING, "UM cannot change while moving")
+        if sv.motor_on:
+            raise CommandError(codes.EC_MOTOR_MUST_BE_OFF, "UM can change only with MO=0")
+        if v in (codes.UM_STEPPER, codes.UM_DUAL_POSITION):
+            raise CommandError(codes.EC_BAD_UNIT_MODE, f"UM={v} is not supported by this drive set-up")
+        sv.um = v
+        self.values[("UM", None)] = v
+
+    def _set_eo(self, index, v) -> None:
+        self.echo = bool(v)
+        self.values[("EO", None)] = v
+
+    def _set_px(self, index, v) -> None:
+        if self.servo.moving:
+            raise CommandError(codes.EC_NOT_WHILE_MOVING, "PX cannot be set while moving")
+        self.servo.set_position(v)
+
+    def _set_py(self, index, v) -> None:
+        self._py_offset = v
+
+    def _set_pa(self, index, v) -> None:
+        if self.servo.um != codes.UM_POSITION:
+            raise CommandError(codes.EC_NOT_IN_UNIT_MODE, "PA needs UM=5")
+        self._check_position_limits(v)
+        self.values[("PA", None)] = v
+        self._last_motion = "PA"
+
+    def _set_pr(self, index, v) -> None:
+        if self.servo.um != codes.UM_POSITION:
+            raise CommandError(codes.EC_NOT_IN_UNIT_MODE, "PR needs UM=5")
+        self.values[("PR", None)] = v
+        self._last_motion = "PR"
+
+    def _check_position_limits(self, target: int) -> None:
+        if not self._v("LL", 3) <= target <= self._v("HL", 3):
+            raise CommandError(codes.EC_OUT_OF_LIMIT, f"target {target} outside LL[3]..HL[3]")
+
+    def _set_sp(self, index, v) -> None:
+        if v > self._v("VH", 2) or v > -self._v("VL", 2):
+            raise CommandError(codes.EC_OUT_OF_RANGE, "SP must not exceed the speed limits VH[2]/-VL[2]")
+        self.values[("SP", None)] = v
+
+    def _set_jv(self, index, v) -> None:
+        if self.servo.um == codes.UM_TORQUE:
+            raise CommandError(codes.EC_NOT_IN_UNIT_MODE, "JV needs UM=2 or UM=5")
+        if not self._v("VL", 2) <= v <= self._v("VH", 2):
+            raise CommandError(codes.EC_OUT_OF_RANGE, "JV outside VL[2]..VH[2]")
+        self.values[("JV", None)] = v
+        self._last_motion = "JV"
+
+    def _set_sd(self, index, v) -> None:
+        self.values[("SD", None)] = v
+        self.servo._sd = float(v)
+
+    def _set_sf(self, index, v) -> None:
+        if self.servo.moving:
+            raise CommandError(codes.EC_NOT_WHILE_MOVING, "SF cannot change while moving")
+        self.values[("SF", None)] = v
+        self.servo.set_smoothing(v)
+
+    def _set_tc(self, index, v) -> None:
+        if self.servo.um != codes.UM_TORQUE:
+            raise CommandError(codes.EC_NOT_IN_UNIT_MODE, "TC needs UM=1")
+        if not self.servo.motor_on:
+            raise CommandError(codes.EC_MOTOR_MUST_BE_ON, "TC needs MO=1")
+        if abs(v) > self.config.hw_peak_current_a:
+            raise CommandError(codes.EC_OUT_OF_RANGE, f"|TC| must not exceed {self.config.hw_peak_current_a} A")
+        self.values[("TC", None)] = v
+        self.servo.tc = v
+
+    def _set_bt(self, index, v) -> None:
+        sv = self.servo
+        if not sv.motor_on:
+            raise CommandError(codes.EC_MOTOR_MUST_BE_ON, "BT needs MO=1")
+        if sv.um == codes.UM_TORQUE:
+            raise CommandError(codes.EC_NOT_IN_UNIT_MODE, "BT needs UM=2 or UM=5")
+        self.values[("BT", None)] = v
+        delta_us = (int(v) - self.tm_us(self._now_ns)) & 0xFFFFFFFF
+        if delta_us >= 2**31:
+            delta_us = 0  # in the past: begin at the next loop sample
+        rt = self.runtime
+        t_fire = self._now_ns + delta_us * 1000.0 / (1.0 + self._skew)
+        k = math.ceil((t_fire - rt.t0_ns) / rt.period_ns)
+        sv.bt_k = max(k, sv.k + 1)
+
+    def _bt_fire(self) -> None:
+        try:
+            self._command("BG")
+        except CommandError as exc:
+            self._ec = exc.code
+
+    def _set_tm(self, index, v) -> None:
+        cur = self.tm_us(self._now_ns)
+        self._tm_offset_us = (self._tm_offset_us + int(v) - cur) & 0xFFFFFFFF
+
+    @staticmethod
+    def _gain_hook(name: str):
+        def hook(self, index, v) -> None:
+            self.values[(name, index)] = v
+            self._apply_gains()
+        return hook
+
+    def _set_gs(self, index, v) -> None:
+        if index == 2 and v not in GS2_ALLOWED:
+            raise CommandError(codes.EC_OUT_OF_RANGE, f"GS[2] must be one of {GS2_ALLOWED}")
+        self.values[("GS", index)] = v
+
+    @staticmethod
+    def _limit_hook(name: str):
+        def hook(self, index, v) -> None:
+            if name == "CL" and v > self.config.hw_cont_current_a:
+                raise CommandError(codes.EC_OUT_OF_RANGE, f"CL[1] must not exceed {self.config.hw_cont_current_a} A")
+            if name == "PL" and index == 1 and v > self.config.hw_peak_current_a:
+                raise CommandError(codes.EC_OUT_OF_RANGE, f"PL[1] must not exceed {self.config.hw_peak_current_a} A")
+            if name == "PL" and index == 2 and v > PL2_MAX_S:
+                raise CommandError(codes.EC_OUT_OF_RANGE, f"PL[2] must not exceed {PL2_MAX_S} s")
+            if name in ("HL", "VH") and v < self._v("LL" if name == "HL" else "VL", index):
+                raise CommandError(codes.EC_OUT_OF_RANGE, f"{name}[{index}] below its low limit")
+            if name in ("LL", "VL") and v > self._v("HL" if name == "LL" else "VH", index):
+                raise CommandError(codes.EC_OUT_OF_RANGE, f"{name}[{index}] above its high limit")
+            self.values[(name, index)] = v
+            self._apply_limits()
+        return hook
+
+    def _set_rc(self, index, v) -> None:
+        self.recorder.set_mask(v)
+        self.values[("RC", None)] = v
+
+    def _set_rg(self, index, v) -> None:
+        self.recorder.set_gap(v)
+        self.values[("RG", None)] = v
+
+    def _set_rl(self, index, v) -> None:
+        self.recorder.set_length(v)
+        self.values[("RL", None)] = v
+
+    def _set_rr(self, index, v) -> None:
+        if v != 0 and self.recorder.state == RR_RECORDING:
+            raise CommandError(codes.EC_NOT_WHILE_MOVING, "the recorder is running (RR=0 kills it)")
+        self.recorder.control(v)
+
+    def _set_bh(self, index, v) -> str:
+        period = 1.0 / self.config.loop_rate_hz
+        return self.recorder.upload_hex(v, period, self._k_to_tm)
+
+    def _k_to_tm(self, k: int) -> int:
+        rt = self.runtime
+        return self.tm_us(rt.t0_ns + k * rt.period_ns)
+
+    def _apply_gains(self) -> None:
+        v = self.values
+        self.servo.set_gains(
+            kvp=scaling.speed_kp_a_per_count_s(v[("KP", 2)]),
+            wi=scaling.speed_ki_rad_s(v[("KI", 2)]),
+            kpp=scaling.position_kp_per_s(v[("KP", 3)]),
+            ff1=scaling.accel_ff_a_per_count_s2(v[("FF", 1)]),
+            ff2=float(v[("FF", 2)]),
+        )
+
+    def _apply_limits(self) -> None:
+        v = self.values
+        sv = self.servo
+        sv.set_current_limits(v[("CL", 1)], v[("PL", 1)], v[("PL", 2)])
+        sv.er2 = float(v[("ER", 2)])
+        sv.er3 = float(v[("ER", 3)])
+        sv.hl2 = float(v[("HL", 2)])
+        sv.ll2 = float(v[("LL", 2)])
+        sv.hl3 = float(v[("HL", 3)])
+        sv.ll3 = float(v[("LL", 3)])
+        sv._sd = float(v[("SD", None)])
+
+    # ------------------------------------------------------------------ actions
+    def _command(self, name: str) -> None:
+        sv = self.servo
+        if name == "BG":
+            if not sv.motor_on:
+                raise CommandError(codes.EC_MOTOR_MUST_BE_ON, "BG needs MO=1")
+            v = self.values
+            if sv.um == codes.UM_SPEED:
+                sv.start_jog(v[("JV", None)], v[("AC", None)], v[("DC", None)])
+            elif sv.um == codes.UM_POSITION:
+                if self._last_motion == "JV":
+                    sv.start_jog(v[("JV", None)], v[("AC", None)], v[("DC", None)])
+                else:
+                    if self._last_motion == "PR":
+                        target = int(v[("PA", None)]) + int(v[("PR", None)])
+                        self._check_position_limits(target)
+                        if not INT32_MIN <= target <= INT32_MAX:
+                            raise CommandError(codes.EC_OUT_OF_RANGE, "PA+PR outside 32 bits")
+                        v[("PA", None)] = target
+                        self._last_motion = "PA"
+                    sv.start_ptp(v[("PA", None)], v[("SP", None)], v[("AC", None)], v[("DC", None)])
+            self.recorder.on_begin()
+        elif name == "ST":
+            if sv.motor_on:
+                sv.stop(self.values[("SD", None)])
+        elif name == "SV":
+            if sv.moving:
+                raise CommandError(codes.EC_NOT_WHILE_MOVING, "SV while moving")
+            if sv.motor_on:
+                raise CommandError(codes.EC_MOTOR_MUST_BE_OFF, "SV needs MO=0")
+            self.sv_count += 1
+
+    # ================================================================== fault hook and inspectors
+    def trip(self, mf_bits: int) -> None:
+        """Latch a motor failure: motor off, MF |= bits (injected faults use this)."""
+        with self._lock:
+            self.servo.fault(int(mf_bits))
+            self.values[("MO", None)] = 0
+            self.servo.bt_k = NEVER
+
+    def tm_us(self, t_ns: int | None = None) -> int:
+        """The drive's TM (us, 32-bit, wraps) at true time ``t_ns`` (default: the runtime's time)."""
+        if t_ns is None:
+            t_ns = self.runtime.t_ns
+        t_ns = int(t_ns)
+        drive_ns = t_ns + math.floor(t_ns * self._skew_ppm / 1_000_000)
+        return (self._tm_offset_us + drive_ns // 1000) & 0xFFFFFFFF
+
+    @property
+    def motor_on(self) -> bool:
+        return self.servo.motor_on
+
+    @property
+    def unit_mode(self) -> int:
+        return self.servo.um
+
+    @property
+    def mf(self) -> int:
+        return self.servo.mf
+
+    @property
+    def position_counts(self) -> int:
+        return self.servo.px
+
+    @property
+    def velocity_counts_s(self) -> float:
+        return self.servo.vx
+
+    @property
+    def current_a(self) -> float:
+        return self.servo.current if self.servo.motor_on else 0.0
+
+    @property
+    def ec(self) -> int:
+        return self._ec
+
+    @property
+    def reference_counts(self) -> float:
+        """The position reference the loop tracks (UM=5), counts."""
+        return self.servo.p_ref
+
+
+def _sn(d: WhistleDrive, i):
+    return int(d.config.serial_number[i - 1])
+
+
+_GETTERS = {
+    "PX": lambda d, i: wrap_int32(d.servo.px),
+    "PY": lambda d, i: d._py_offset,
+    "VX": lambda d, i: round_half_away(d.servo.vx),
+    "IQ": lambda d, i: d.current_a,
+    "ID": lambda d, i: 0.0,
+    "PE": lambda d, i: round_half_away(d.servo.p_ref - d.servo.px) if d.servo.motor_on else 0,
+    "DV": lambda d, i: round_half_away(d.servo.v_cmd if d.servo.motor_on else 0.0) if i == 2
+    else round_half_away(d.servo.p_ref if d.servo.motor_on else d.servo.px),
+    "SR": lambda d, i: d._sr(),
+    "MF": lambda d, i: d.servo.mf,
+    "MS": lambda d, i: d._motion_status(),
+    "EC": lambda d, i: d._ec,
+    "TM": lambda d, i: d.tm_us(d._now_ns),
+    "VR": lambda d, i: d.config.firmware,
+    "SN": _sn,
+    "MO": lambda d, i: 1 if d.servo.motor_on else 0,
+    "UM": lambda d, i: d.servo.um,
+    "RR": lambda d, i: d.recorder.state,
+    "RV": lambda d, i: (signals_in_mask(d.recorder.mask) + [0] * 8)[i - 1],
+}
+
+_SETTERS = {
+    "MO": WhistleDrive._set_mo,
+    "UM": WhistleDrive._set_um,
+    "EO": WhistleDrive._set_eo,
+    "PX": WhistleDrive._set_px,
+    "PY": WhistleDrive._set_py,
+    "PA": WhistleDrive._set_pa,
+    "PR": WhistleDrive._set_pr,
+    "SP": WhistleDrive._set_sp,
+    "JV": WhistleDrive._set_jv,
+    "SD": WhistleDrive._set_sd,
+    "SF": WhistleDrive._set_sf,
+    "TC": WhistleDrive._set_tc,
+    "BT": WhistleDrive._set_bt,
+    "TM": WhistleDrive._set_tm,
+    "GS": WhistleDrive._set_gs,
+    "RC": WhistleDrive._set_rc,
+    "RG": WhistleDrive._set_rg,
+    "RL": WhistleDrive._set_rl,
+    "RR": WhistleDrive._set_rr,
+    "BH": WhistleDrive._set_bh,
+}
+for _n in ("KP", "KI", "FF"):
+    _SETTERS[_n] = WhistleDrive._gain_hook(_n)
+for _n in ("CL", "PL", "ER", "HL", "LL", "VH", "VL"):
+    _SETTERS[_n] = WhistleDrive._limit_hook(_n)

@@ -1,0 +1,63 @@
+"""THE place for the simulated drive's gain units: drive-internal KP/KI/FF numbers -> the SI-like numbers
+the servo loop computes with. Derivation: ``docs/drive_gain_units.md``.
+
+The servo works in encoder counts (position), counts/s (speed, drive time), counts/s^2 and amperes:
+
+    v_cmd  = KP[3]*KP3_PER_S * (p_ref - PX)  +  FF[2] * v_ref                         [counts/s]
+    i_cmd  = KP[2]*KP2_A_PER_COUNT_S * (e_v + KI[2]*KI2_RAD_S * integral(e_v) dt)      [A]
+             + FF[1]*FF1_A_PER_COUNT_S2 * a_ref                                         (e_v = v_cmd - v)
+
+The constants are properties of the (simulated) drive, not of the plant: they were chosen once so that the
+report's gains (kp[2]=150, ki[2]=100, kp[3]=500, ff[1]=10, ff[2]=1) on the report's rig
+(m_eq = 0.0026 A s^2/rad at the crank, 36000 counts/rev) give the loop regions App. 7.1 describes.
+"""
+
+from __future__ import annotations
+
+import math
+
+# The reference rig the units were calibrated on (App. 1.2, App. 7.2).
+REF_M_EQ_A_S2_PER_RAD = 0.0026
+REF_COUNTS_PER_REV = 36000
+REF_M_EQ_A_PER_COUNT_S2 = REF_M_EQ_A_S2_PER_RAD * 2.0 * math.pi / REF_COUNTS_PER_REV  # 4.538e-7
+
+# Speed-loop proportional gain: amperes per (count/s) of speed error, per unit of KP[2].
+# KP[2]=150 -> 8.55e-5 A/(count/s) -> speed-loop crossover KP2*u/m_eq = 188 rad/s = 30 Hz on the reference rig.
+KP2_A_PER_COUNT_S = 5.7e-7
+# Speed-loop integral corner (series PI): rad/s per unit of KI[2].
+# KI[2]=100 -> 55 rad/s = 0.29 x crossover -> 15 % overshoot of the speed step response (App. 7.1's rule).
+KI2_RAD_S = 0.55
+# Position-loop proportional gain: (count/s) of speed command per count of position error (1/s), per unit of KP[3].
+# KP[3]=500 -> 62.5 rad/s = 9.9 Hz: the top of App. 7.1's 0-10 Hz, just below the 70 rad/s where the
+# step response starts to overshoot.
+KP3_PER_S = 0.125
+# Acceleration feed-forward: amperes per (count/s^2), per unit of FF[1]. FF[1]=10 = the reference rig's m_eq.
+FF1_A_PER_COUNT_S2 = REF_M_EQ_A_PER_COUNT_S2 / 10.0
+# Speed feed-forward FF[2] is a plain ratio: 1 = the profile speed is fed forward in full.
+
+
+def speed_kp_a_per_count_s(kp2: float) -> float:
+    """KP[2] (drive units) -> A per (count/s)."""
+    return kp2 * KP2_A_PER_COUNT_S
+
+
+def speed_ki_rad_s(ki2: float) -> float:
+    """KI[2] (drive units) -> integral corner frequency of the series PI, rad/s."""
+    return ki2 * KI2_RAD_S
+
+
+def position_kp_per_s(kp3: float) -> float:
+    """KP[3] (drive units) -> position-loop gain, (count/s)/count = 1/s."""
+    return kp3 * KP3_PER_S
+
+
+def accel_ff_a_per_count_s2(ff1: float) -> float:
+    """FF[1] (drive units) -> A per (count/s^2)."""
+    return ff1 * FF1_A_PER_COUNT_S2
+
+
+def loop_figures(kp2: float, ki2: float, kp3: float, m_eq_a_per_count_s2: float = REF_M_EQ_A_PER_COUNT_S2) -> dict:
+    """Bandwidth figures of the cascaded loop on a rigid inertia (for docs and tests):
+    speed crossover ``wv`` (rad/s), PI corner ``wi`` (rad/s), position gain ``wp`` (1/s)."""
+    wv = speed_kp_a_per_count_s(kp2) / m_eq_a_per_count_s2
+    return {"wv_rad_s": wv, "wi_rad_s": speed_ki_rad_s(ki2), "wp_per_s": position_kp_per_s(kp3)}
