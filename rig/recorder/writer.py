@@ -1,0 +1,442 @@
+"""``RunRecorder``: one MCAP file per run, written while the run goes on.
+
+- Header, then a metadata record named ``rig`` (the caller's dict; non-string values JSON-encoded,
+  their keys listed under ``_json_keys``), then schemas/channels of the standard topics, then messages.
+- Low-rate topics: JSON Schema + JSON (:meth:`write_json`). High-rate topics: protobuf, one sample per
+  message, vectorised (:meth:`write_samples`, :meth:`write_fsm`).
+- Periodic flush: the open chunk is closed and the file object flushed (no fsync unless asked) at most
+  every ``flush_interval_s`` of the clock — on writes, and by a background thread on a real clock so
+  a quiet recorder is flushed too. A SIGKILL then loses at most ~``flush_interval_s`` of data.
+- Written directly under its final name: a crashed file lacks the summary/footer; ``rig salvage``
+  rewrites it. The run's manifest (``rig.recorder.manifest``) says whether the run finished.
+- Thread-safe: one lock; encoding happens outside it, only the append and the chunk writes inside.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import threading
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from drivers.clock import Clock, RealClock
+from rig.recorder.errors import RecorderClosedError, RecorderError
+from rig.recorder.mcap_io import FastMcapWriter, record_dtype
+from rig.recorder.protobuf_dynamic import ProtoLayout
+from rig.recorder.schemas import JSON_TOPICS, PROTO_TOPICS, check_json_schema, validate_json
+
+METADATA_NAME = "rig"
+JSON_KEYS_KEY = "_json_keys"
+FSM_VOLTS_TOPIC = "/fsm/volts"
+FSM_WRENCH_TOPIC = "/fsm/wrench"
+
+
+def _pkg_version(name: str) -> str:
+    try:
+        return version(name)
+    except PackageNotFoundError:  # pragma: no cover
+        return "unknown"
+
+
+LIBRARY = f"rig-recorder/{_pkg_version('robird-rig')} (mcap {_pkg_version('mcap')})"
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    if hasattr(o, "model_dump"):  # pydantic
+        return o.model_dump(mode="json")
+    if hasattr(o, "as_dict"):
+        return o.as_dict()
+    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
+
+
+def encode_metadata(metadata: Mapping[str, Any]) -> dict[str, str]:
+    """MCAP metadata values are strings: strings stay as they are, anything else is JSON-encoded and its
+    key is listed (JSON array) under ``_json_keys`` so :func:`decode_metadata` restores it."""
+    out: dict[str, str] = {}
+    json_keys: list[str] = []
+    for key, value in metadata.items():
+        if not isinstance(key, str):
+            raise RecorderError(f"metadata key {key!r} must be a string")
+        if key == JSON_KEYS_KEY:
+            raise RecorderError(f"metadata key {JSON_KEYS_KEY!r} is reserved by the recorder")
+        if isinstance(value, str):
+            out[key] = value
+        else:
+            try:
+                out[key] = json.dumps(value, default=_json_default, sort_keys=True)
+            except (TypeError, ValueError) as exc:
+                raise RecorderError(f"metadata {key!r} is not JSON serialisable: {exc}") from None
+            json_keys.append(key)
+    if json_keys:
+        out[JSON_KEYS_KEY] = json.dumps(json_keys)
+    return out
+
+
+def decode_metadata(data: Mapping[str, str]) -> dict[str, Any]:
+    """Inverse of :func:`encode_metadata`."""
+    try:
+        keys = set(json.loads(data.get(JSON_KEYS_KEY, "[]")))
+    except (ValueError, TypeError):
+        keys = set()
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        if k == JSON_KEYS_KEY:
+            continue
+        try:
+            out[k] = json.loads(v) if k in keys else v
+        except ValueError:  # damaged value (e.g. in a salvaged file): keep the text
+            out[k] = v
+    return out
+
+
+class RunRecorder:
+    """Record one run into the MCAP file ``path`` (see module docstring).
+
+    ``metadata``: resolved rig and campaign config, operator, git commit, package versions, tare ...
+    ``clock``: the run's clock (default RealClock) — drives the flush interval only; message times are
+    what the caller passes. ``flush_interval_s``: max age of unflushed data (0 < x <= 60).
+    ``chunk_size``: uncompressed bytes per chunk (>= 1024). ``compression``: zstd, lz4 or none.
+    ``fsync``: also ``os.fsync`` on every flush (survives power loss, costs throughput).
+    ``background_flush``: flush from a timer thread too (default: on for real clocks).
+    ``overwrite``: replace an existing file (default: refuse).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        metadata: Mapping[str, Any],
+        clock: Clock | None = None,
+        flush_interval_s: float = 0.5,
+        chunk_size: int = 256 * 1024,
+        compression: str = "zstd",
+        compression_level: int | None = None,
+        message_indexes: bool = True,
+        fsync: bool = False,
+        background_flush: bool | None = None,
+        overwrite: bool = False,
+        standard_topics: bool = True,
+    ) -> None:
+        self.path = Path(path)
+        if not (0 < float(flush_interval_s) <= 60):
+            raise RecorderError(f"flush_interval_s must be in (0, 60] s, got {flush_interval_s}")
+        self._clock: Clock = clock or RealClock()
+        self._interval_ns = int(round(float(flush_interval_s) * 1e9))
+        self._fsync = fsync
+        self._lock = threading.RLock()
+        self._closed = False
+        self._failed: BaseException | None = None
+        self._json: dict[str, tuple[int, dict]] = {}
+        self._proto: dict[str, tuple[int, ProtoLayout]] = {}
+        self._schema_ids: dict[tuple[str, str], int] = {}
+        meta = encode_metadata(metadata)  # validate before creating a file
+
+        parent = self.path.parent
+        if not parent.is_dir():
+            raise RecorderError(f"cannot record to {self.path}: directory {parent} does not exist; create it first")
+        if self.path.exists() and not overwrite:
+            raise RecorderError(
+                f"cannot record to {self.path}: the file exists; choose a new run name or pass overwrite=True"
+            )
+        try:
+            self._file = open(self.path, "wb")
+        except OSError as exc:
+            raise RecorderError(f"cannot create {self.path}: {exc.strerror}; check the path and permissions") from None
+        self._w = FastMcapWriter(
+            self._file,
+            chunk_size=chunk_size,
+            compression=compression,
+            compression_level=compression_level,
+            message_indexes=message_indexes,
+            library=LIBRARY,
+        )
+        try:
+            self._w.start()
+            self._w.add_metadata(METADATA_NAME, meta)
+            if standard_topics:
+                for topic, schema in JSON_TOPICS.items():
+                    self._add_json(topic, schema)
+                for topic, layout in PROTO_TOPICS.items():
+                    self._add_proto(topic, layout)
+            self._w.flush()
+        except OSError as exc:
+            self._file.close()
+            raise self._io_error(exc, "starting") from None
+        except BaseException:
+            self._file.close()
+            raise
+        self._last_flush_ns = self._clock.now_ns()
+        self.flush_count = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        if background_flush if background_flush is not None else not getattr(self._clock, "virtual", False):
+            self._thread = threading.Thread(target=self._flusher, name=f"recorder-flush:{self.path.name}", daemon=True)
+            self._thread.start()
+
+    # ---- context manager ----------------------------------------------------------------------------
+    def __enter__(self) -> "RunRecorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---- topics -------------------------------------------------------------------------------------
+    @property
+    def topics(self) -> dict[str, str]:
+        """Registered topics -> ``json`` or ``protobuf``."""
+        with self._lock:
+            return {**{t: "json" for t in self._json}, **{t: "protobuf" for t in self._proto}}
+
+    def _check_new_topic(self, topic: str) -> None:
+        if not isinstance(topic, str) or not topic.startswith("/"):
+            raise RecorderError(f"topic {topic!r} must be a string starting with '/'")
+        if topic in self._json or topic in self._proto:
+            raise RecorderError(f"topic {topic} is already registered")
+
+    def _add_json(self, topic: str, schema: dict) -> None:
+        name = str(schema.get("title") or topic.strip("/").replace("/", "."))
+        key = (name, json.dumps(schema, sort_keys=True))
+        sid = self._schema_ids.get(key)
+        if sid is None:
+            sid = self._w.add_schema(name, "jsonschema", json.dumps(schema).encode())
+            self._schema_ids[key] = sid
+        self._json[topic] = (self._w.add_channel(topic, "json", sid), dict(schema))
+
+    def _add_proto(self, topic: str, layout: ProtoLayout) -> None:
+        key = (layout.full_name, layout.file_descriptor_set().hex())
+        sid = self._schema_ids.get(key)
+        if sid is None:
+            sid = self._w.add_schema(layout.full_name, "protobuf", layout.file_descriptor_set())
+            self._schema_ids[key] = sid
+        self._proto[topic] = (self._w.add_channel(topic, "protobuf", sid), layout)
+
+    def add_json_topic(self, topic: str, schema: dict) -> None:
+        """Register an extra JSON topic with a JSON Schema (``type: object``)."""
+        check_json_schema(topic, schema)
+        with self._lock:
+            self._check_open()
+            self._check_new_topic(topic)
+            self._guard(self._add_json, topic, schema)
+
+    def add_proto_topic(self, topic: str, layout: ProtoLayout) -> None:
+        """Register an extra high-rate topic with a flat fixed-width protobuf layout."""
+        with self._lock:
+            self._check_open()
+            self._check_new_topic(topic)
+            self._guard(self._add_proto, topic, layout)
+
+    def layout(self, topic: str) -> ProtoLayout:
+        """The protobuf layout of a registered high-rate topic."""
+        try:
+            return self._proto[topic][1]
+        except KeyError:
+            raise RecorderError(
+                f"topic {topic} is not a registered protobuf topic; known: {sorted(self._proto)}"
+            ) from None
+
+    # ---- writing ------------------------------------------------------------------------------------
+    def write_json(self, topic: str, t_ns: int, obj: Mapping[str, Any]) -> None:
+        """One JSON message on a registered JSON topic at host time ``t_ns``."""
+        try:
+            channel_id, schema = self._json[topic]
+        except KeyError:
+            raise RecorderError(f"topic {topic} is not a registered JSON topic; known: {sorted(self._json)}") from None
+        validate_json(topic, schema, obj)
+        t = _check_t(topic, t_ns)
+        try:
+            data = json.dumps(obj, default=_json_default, allow_nan=True).encode()
+        except (TypeError, ValueError) as exc:
+            raise RecorderError(f"topic {topic}: message is not JSON serialisable: {exc}") from None
+        with self._lock:
+            self._check_open()
+            self._guard(self._w.add_message, channel_id, t, data)
+            self._maybe_flush()
+
+    def write_sample(self, topic: str, t_ns: int, values: Mapping[str, float] | None = None, **kw: float) -> None:
+        """One sample on a protobuf topic: ``write_sample("/phase", t, target_deg=7.0, ...)``."""
+        vals = dict(values or {}, **kw)
+        try:
+            channel_id, layout = self._proto[topic]
+        except KeyError:
+            raise RecorderError(f"topic {topic} is not a registered protobuf topic; known: {sorted(self._proto)}") from None
+        t = _check_t(topic, t_ns)
+        data = layout.encode_one(topic, vals)
+        with self._lock:
+            self._check_open()
+            self._guard(self._w.add_message, channel_id, t, data)
+            self._maybe_flush()
+
+    def write_samples(self, topic: str, t_ns: np.ndarray, fields: Mapping[str, np.ndarray] | np.ndarray) -> None:
+        """Many samples of a protobuf topic at once, one MCAP message per sample.
+
+        ``t_ns``: (n,) integer host ns (log and publish time). ``fields``: name -> (n,) array for exactly
+        the topic's fields, or a structured array with those names.
+        """
+        try:
+            channel_id, layout = self._proto[topic]
+        except KeyError:
+            raise RecorderError(f"topic {topic} is not a registered protobuf topic; known: {sorted(self._proto)}") from None
+        t = _check_t_array(topic, t_ns)
+        if isinstance(fields, np.ndarray) and fields.dtype.names:
+            cols = {n: fields[n] for n in fields.dtype.names}
+        else:
+            cols = dict(fields)
+        rec = np.empty(t.size, dtype=record_dtype(layout.payload_dtype))
+        layout.fill(rec["data"], topic, t.size, cols)
+        rec["log_time"] = t
+        with self._lock:
+            self._check_open()
+            self._guard(self._w.add_records, channel_id, rec)
+            self._maybe_flush()
+
+    def write_fsm(self, t_ns: np.ndarray, volts: np.ndarray | None = None, wrench: np.ndarray | None = None) -> None:
+        """A block of force-sensor samples: ``volts`` and/or ``wrench`` shaped (6, n) (channel-major, like
+        ``DaqBlock.volts``) or (n, 6); ``t_ns`` (n,), e.g. ``DaqBlock.times_ns()``."""
+        for topic, arr in ((FSM_VOLTS_TOPIC, volts), (FSM_WRENCH_TOPIC, wrench)):
+            if arr is None:
+                continue
+            a = np.asarray(arr)
+            n = np.asarray(t_ns).shape[0] if np.ndim(t_ns) else 1
+            if a.ndim == 2 and a.shape[0] == 6 and a.shape[1] == n:
+                rows = a
+            elif a.ndim == 2 and a.shape == (n, 6):
+                rows = a.T
+            else:
+                raise RecorderError(f"topic {topic}: array shape {a.shape} must be (6, {n}) or ({n}, 6)")
+            layout = self.layout(topic)
+            self.write_samples(topic, t_ns, {name: rows[i] for i, name in enumerate(layout.field_names)})
+
+    def add_metadata(self, name: str, metadata: Mapping[str, Any]) -> None:
+        """An extra metadata record (e.g. ``result`` at the end of the run)."""
+        meta = encode_metadata(metadata)
+        with self._lock:
+            self._check_open()
+            self._guard(self._w.add_metadata, name, meta)
+
+    # ---- flush / close ------------------------------------------------------------------------------
+    def flush(self) -> None:
+        """Close the open chunk and hand everything to the OS now (fsync too if asked)."""
+        with self._lock:
+            self._check_open()
+            self._guard(self._flush_locked)
+
+    def _flush_locked(self) -> None:
+        self._w.flush()
+        if self._fsync:
+            os.fsync(self._file.fileno())
+        self._last_flush_ns = self._clock.now_ns()
+        self.flush_count += 1
+
+    def _maybe_flush(self) -> None:
+        if self._clock.now_ns() - self._last_flush_ns >= self._interval_ns:
+            self._guard(self._flush_locked)
+
+    def _flusher(self) -> None:
+        while not self._stop.is_set():
+            due_ns = self._last_flush_ns + self._interval_ns - self._clock.now_ns()
+            if due_ns > 0:
+                self._stop.wait(due_ns * 1e-9)
+                continue
+            with self._lock:
+                if self._closed or self._failed is not None:
+                    return
+                if self._clock.now_ns() - self._last_flush_ns >= self._interval_ns:
+                    try:
+                        self._flush_locked()
+                    except OSError as exc:
+                        self._failed = exc
+                        return
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def message_count(self) -> int:
+        return self._w.message_count
+
+    def close(self) -> None:
+        """Finish the file (last chunk, summary, indexes, footer) and close it. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5)
+        with self._lock:
+            failed = self._failed
+            try:
+                if failed is None:
+                    self._w.finish()
+                    self._file.flush()
+                    os.fsync(self._file.fileno())
+            except OSError as exc:
+                failed = exc
+            finally:
+                try:
+                    self._file.close()
+                except OSError as exc:  # pragma: no cover - close after a failed flush
+                    failed = failed or exc
+        if failed is not None:
+            raise self._io_error(failed, "closing")
+
+    # ---- helpers ------------------------------------------------------------------------------------
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RecorderClosedError(f"recorder for {self.path} is closed; no more writes are possible")
+        if self._failed is not None:
+            raise RecorderClosedError(
+                f"recorder for {self.path} failed earlier ({self._failed}); close it and run `rig salvage {self.path}`"
+            )
+
+    def _guard(self, fn, *args):
+        try:
+            return fn(*args)
+        except OSError as exc:
+            self._failed = exc
+            raise self._io_error(exc, "writing") from None
+
+    def _io_error(self, exc: BaseException, doing: str) -> RecorderError:
+        if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
+            return RecorderError(
+                f"disk full while {doing} {self.path}: free space on that disk, then run "
+                f"`rig salvage {self.path}` to recover what was written"
+            )
+        detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        return RecorderError(
+            f"I/O error while {doing} {self.path}: {detail}; check the disk, then run `rig salvage {self.path}`"
+        )
+
+
+def _check_t(topic: str, t_ns: Any) -> int:
+    if isinstance(t_ns, (bool, np.bool_)) or not isinstance(t_ns, (int, np.integer)):
+        raise RecorderError(f"topic {topic}: t_ns must be an integer number of nanoseconds, got {t_ns!r}")
+    t = int(t_ns)
+    if not 0 <= t < 2**63:
+        raise RecorderError(f"topic {topic}: t_ns = {t} outside 0 .. 2**63-1 ns")
+    return t
+
+
+def _check_t_array(topic: str, t_ns: Any) -> np.ndarray:
+    t = np.asarray(t_ns)
+    if t.ndim == 0:
+        t = t.reshape(1)
+    if t.ndim != 1 or t.dtype.kind not in "iu":
+        raise RecorderError(
+            f"topic {topic}: t_ns must be a 1-D integer array of nanoseconds, got dtype {t.dtype} shape {t.shape}"
+        )
+    if t.size and (t.min() < 0):
+        raise RecorderError(f"topic {topic}: t_ns has negative values (min {int(t.min())}); host times are >= 0 ns")
+    return t.astype(np.int64, copy=False)
