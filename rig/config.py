@@ -66,6 +66,8 @@ class DriveConfig(_Model):
     counts_per_rev: int = Field(DEFAULT_COUNTS_PER_REV, gt=0)
     direction: Literal[1, -1] = 1
     expect_firmware: str = Field("Whistle", description="VR must contain this text")
+    loop_period_us: float = Field(250.0, gt=0, le=10000,
+                                  description="the drive's position-loop sample period (PX is sampled at that rate)")
     gains: GainsConfig = Field(default_factory=GainsConfig)
     profile: ProfileConfig = Field(default_factory=ProfileConfig)
 

@@ -8,6 +8,8 @@ runtime and every drive's interpreter.
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import random
 import threading
 from typing import Callable
@@ -46,8 +48,65 @@ class SimRuntime:
         for d in self.drives:
             d.servo.set_true_period(self.dt_s)
             d.servo.init_position(plant.crank_angle_rad(d.axis))
+        # where each drive's own loop samples fall, in its TM microseconds: at TM = phase (mod period)
+        self._sample_phase_us = []
+        for d in self.drives:
+            ph = d.config.sample_phase
+            if ph is None:
+                ph = self.rng.random()
+            self._sample_phase_us.append(ph * 1e6 / d.config.loop_rate_hz)
         self._currents = [0.0] * plant.n_axes
         self._hooks: list[Callable[["SimRuntime"], None]] = []
+        # timed events (bytes reaching a drive): processed in true-time order across all drives
+        self._events: list[tuple[int, int, Callable[[int], None]]] = []
+        self._seq = itertools.count()
+        self._in_events = False
+
+    # ------------------------------------------------------------------ the drives' own sample instants
+    def last_sample_ns(self, k: int, t_ns: int) -> float:
+        """True time of drive ``k``'s latest loop sample at or before ``t_ns``.
+
+        The plant is integrated on one step grid for all drives, but a real drive samples on its own crystal:
+        at TM = phase (mod its loop period). What a drive *reports* (PX) is taken at that instant, so two
+        drives' positions are from unrelated instants, as on the real rig."""
+        d = self.drives[k]
+        period_us = 1e6 / d.config.loop_rate_hz
+        skew = d.config.tm_skew_ppm * 1e-6
+        tm = d.config.tm_offset_us + t_ns * (1.0 + skew) * 1e-3
+        r_us = (tm - self._sample_phase_us[k]) % period_us
+        return t_ns - r_us * 1e3 / (1.0 + skew)
+
+    def angle_at(self, axis: int, t_ns: float) -> float:
+        """The crank angle at ``t_ns`` near the last step, extrapolated with the crank speed."""
+        p = self.plant
+        return p.crank_angle_rad(axis) + p.crank_velocity_rad_s(axis) * (t_ns - self.t_ns) * 1e-9
+
+    # ------------------------------------------------------------------ timed events
+    def schedule(self, t_ns: int, fn: Callable[[int], None]) -> None:
+        """Run ``fn(t_ns)`` when the simulation reaches ``t_ns`` (see ``run_events``)."""
+        with self.lock:
+            heapq.heappush(self._events, (int(t_ns), next(self._seq), fn))
+
+    def next_event_ns(self) -> int | None:
+        with self.lock:
+            return self._events[0][0] if self._events else None
+
+    def run_events(self, until_ns: int | None = None) -> None:
+        """Process scheduled events in time order (all of them, or those due by ``until_ns``), integrating
+        the plant up to each one first. This is what makes two drives written back to back see their bytes
+        in true-time order, whichever line the host wrote first."""
+        with self.lock:
+            if self._in_events:
+                return
+            self._in_events = True
+            try:
+                ev = self._events
+                while ev and (until_ns is None or ev[0][0] <= until_ns):
+                    t, _, fn = heapq.heappop(ev)
+                    self.advance_to(t)
+                    fn(t)
+            finally:
+                self._in_events = False
 
     def add_step_hook(self, fn: Callable[["SimRuntime"], None]) -> None:
         """``fn(runtime)`` after every loop step (``runtime.t_ns`` is that step's end)."""

@@ -110,8 +110,14 @@ class WireLink:
 
     # ------------------------------------------------------------------ host side
     def host_write(self, data: bytes, t_ns: int | None = None, host_baud: int | None = None) -> int:
-        """The host sends ``data`` starting at ``t_ns``. Returns when its last byte has left the host."""
+        """The host sends ``data`` starting at ``t_ns``. Returns when its last byte has left the host.
+
+        Each byte reaches the drive one byte time after the previous one. With a drive that belongs to a
+        ``SimRuntime`` the deliveries are scheduled there, so bytes of several links are handled in true-time
+        order; otherwise (plain test drives) they are delivered at once.
+        """
         now = self._now(t_ns)
+        deliveries: list[tuple[int, int, bool, bool]] = []
         with self._lock:
             if not self.connected:
                 raise LinkDisconnected("simulated drive disconnected (cable pulled)")
@@ -128,15 +134,36 @@ class WireLink:
                     if lost:
                         continue
                     framing = b > 127
-                out = self.drive.receive_byte(b, t, framing_error=framing)
-                if out:
-                    self._queue_from_drive(out, t, mismatch)
+                deliveries.append((t, b, framing, mismatch))
             self._host_tx_free = t
-            return t
+        runtime = getattr(self.drive, "runtime", None)
+        schedule = getattr(runtime, "schedule", None)
+        for t_b, b, framing, garble in deliveries:
+            if schedule is not None:
+                schedule(t_b, lambda t_e, b=b, f=framing, g=garble: self._deliver(b, t_e, f, g))
+            else:
+                self._deliver(b, t_b, framing, garble)
+        return t
+
+    def _deliver(self, b: int, t_ns: int, framing: bool, garble: bool) -> None:
+        out = self.drive.receive_byte(b, t_ns, framing_error=framing)
+        if out:
+            with self._lock:
+                if self.connected:
+                    self._queue_from_drive(out, t_ns, garble)
+
+    def _pump(self, until_ns: int) -> None:
+        """Let the simulation handle every byte that has reached a drive by ``until_ns`` (all links of the
+        runtime, in true-time order). Never further: a line another link writes at the current time must
+        still find the simulation at that time."""
+        runtime = getattr(self.drive, "runtime", None)
+        if runtime is not None and hasattr(runtime, "run_events"):
+            runtime.run_events(until_ns)
 
     def pop_ready(self, t_ns: int | None = None, max_bytes: int | None = None) -> bytes:
         """Bytes that have reached the host by ``t_ns`` (at most ``max_bytes``)."""
         now = self._now(t_ns)
+        self._pump(now)
         with self._lock:
             if not self.connected:
                 raise LinkDisconnected("simulated drive disconnected (cable pulled)")
@@ -148,6 +175,7 @@ class WireLink:
 
     def ready_count(self, t_ns: int | None = None) -> int:
         now = self._now(t_ns)
+        self._pump(now)
         with self._lock:
             if not self.connected:
                 raise LinkDisconnected("simulated drive disconnected (cable pulled)")
@@ -159,8 +187,19 @@ class WireLink:
             return n
 
     def next_arrival_ns(self) -> int | None:
+        """When the next byte reaches the host, or (bytes still on their way to the drive) when the
+        simulation must next be looked at; None when the line is idle."""
+        if self.clock is not None:
+            self._pump(self.clock.now_ns())
         with self._lock:
-            return self._to_host[0][0] if self._to_host else None
+            head = self._to_host[0][0] if self._to_host else None
+        runtime = getattr(self.drive, "runtime", None)
+        nxt_event = runtime.next_event_ns() if runtime is not None and hasattr(runtime, "next_event_ns") else None
+        if head is None:
+            return nxt_event
+        if nxt_event is None:
+            return head
+        return min(head, nxt_event)
 
     def discard_ready(self, t_ns: int | None = None) -> int:
         """Flush what has reached the host's input buffer (bytes still on the wire stay)."""

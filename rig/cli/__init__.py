@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from rig.cli import demo_cmds, drive_cmds, fsm_cmds, model_cmds, sim_cmds
+from rig.cli import drive_cmds, fsm_cmds, model_cmds, recorder_cmds, run_cmds, sim_cmds
 
 app = typer.Typer(
     name="rig",
@@ -18,7 +18,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-demo_cmds.register(app)
+run_cmds.register(app)
+recorder_cmds.register(app)
 drive_cmds.register(app)
 app.add_typer(sim_cmds.app, name="sim")
 app.add_typer(fsm_cmds.app, name="fsm")

@@ -46,6 +46,10 @@ class WhistleConfig:
     vx_window_samples: int = 16
     """VX = counts moved over this many loop samples / their duration in drive time (4 ms at 4 kHz)."""
     log_commands: bool = True
+    sample_phase: float | None = None
+    """Where this drive's loop samples fall between the simulation's steps, as a fraction of a period in
+    [0, 1): two real drives' loops are not aligned, so their PX samples are taken at unrelated instants.
+    None: drawn from the simulation's seed. The offset slides with the crystal skew."""
     """Keep ``WhistleDrive.log`` (time, command, reply) of every executed command."""
 
     def __post_init__(self) -> None:
@@ -80,5 +84,7 @@ class WhistleConfig:
             raise ValueError(f"WhistleConfig.max_line_chars must be within 8..4096, got {self.max_line_chars}")
         if not 0.0 <= float(self.current_loop_tau_s) <= 0.1:
             raise ValueError(f"WhistleConfig.current_loop_tau_s must be within 0..0.1 s, got {self.current_loop_tau_s}")
+        if self.sample_phase is not None and not 0.0 <= float(self.sample_phase) < 1.0:
+            raise ValueError(f"WhistleConfig.sample_phase must be within [0, 1), got {self.sample_phase}")
         if not 1 <= int(self.vx_window_samples) <= 4096:
             raise ValueError(f"WhistleConfig.vx_window_samples must be within 1..4096, got {self.vx_window_samples}")

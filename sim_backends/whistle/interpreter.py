@@ -328,7 +328,8 @@ class WhistleDrive:
     def _set_px(self, index, v) -> None:
         if self.servo.moving:
             raise CommandError(codes.EC_NOT_WHILE_MOVING, "PX cannot be set while moving")
-        self.servo.set_position(v)
+        # shift by what a PX query reads now, so that PX=v;PX; reads back v
+        self.servo.set_position(int(v) - (self.reported_px() - self.servo.px))
 
     def _set_py(self, index, v) -> None:
         self._py_offset = v
@@ -532,6 +533,17 @@ class WhistleDrive:
         drive_ns = t_ns + math.floor(t_ns * self._skew_ppm / 1_000_000)
         return (self._tm_offset_us + drive_ns // 1000) & 0xFFFFFFFF
 
+    def reported_px(self) -> int:
+        """PX as a query reads it: the encoder at this drive's own latest loop sample (see
+        ``SimRuntime.last_sample_ns``), not at the simulation's step grid."""
+        rt = self.runtime
+        if not hasattr(rt, "last_sample_ns"):
+            return self.servo.px
+        t_s = rt.last_sample_ns(self.axis, self._now_ns)
+        angle = rt.angle_at(self.axis, t_s)
+        sv = self.servo
+        return math.floor(angle * sv.cpr_rad) + sv.pos_offset
+
     @property
     def motor_on(self) -> bool:
         return self.servo.motor_on
@@ -571,7 +583,7 @@ def _sn(d: WhistleDrive, i):
 
 
 _GETTERS = {
-    "PX": lambda d, i: wrap_int32(d.servo.px),
+    "PX": lambda d, i: wrap_int32(d.reported_px()),
     "PY": lambda d, i: d._py_offset,
     "VX": lambda d, i: round_half_away(d.servo.vx),
     "IQ": lambda d, i: d.current_a,

@@ -70,7 +70,7 @@ def test_measured_phase_carries_the_second_axis_to_the_first_instant():
 def test_phase_lock_slows_crank2_when_phase_is_short_and_is_clamped():
     lock = PhaseLock(36000)
     trim = lock.trim_counts_s(error_deg=1.0, t_ns=0, jog_counts_s=144000)
-    assert trim < 0 and trim == pytest.approx(-100 / 0.08)
+    assert trim < 0 and trim == pytest.approx(-100 / lock.g.tau_s)
     big = lock.trim_counts_s(error_deg=100.0, t_ns=1e7, jog_counts_s=144000)
     assert big == pytest.approx(-(144000 * 0.05 + 50))
 

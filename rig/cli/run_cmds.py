@@ -1,0 +1,151 @@
+"""``rig run``, ``rig resume`` and ``rig demo``: campaigns on the rig (or the simulated rig)."""
+
+from __future__ import annotations
+
+import signal
+from importlib import resources
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from rig.cli.common import EXIT_FAILED, console, fail, print_json
+
+
+def register(app: typer.Typer) -> None:
+    app.command("run")(run)
+    app.command("resume")(resume)
+    app.command("demo")(demo)
+
+
+def experiment_file(name: str) -> Path:
+    """A file shipped in ``experiments/`` (works from a source checkout and an installed package)."""
+    return Path(str(resources.files("experiments") / name))
+
+
+def _execute(rundir, steps, *, yes: bool, as_json: bool, operator: Optional[str], sim_effects, sim_truth,
+             resumed_from: Optional[int] = None) -> int:
+    from rig.runner.runner import Runner, Ui
+    from rig.runner.session import SessionError, open_session
+
+    try:
+        session = open_session(rundir.rig, sim_effects=sim_effects, sim_truth=sim_truth)
+    except SessionError as exc:
+        fail(str(exc), EXIT_FAILED)
+    ui: Ui
+    if as_json:
+        ui = Ui()
+    else:
+        from rig.cli.run_ui import RichUi
+
+        ui = RichUi(console)
+    run_file = rundir.new_part()
+    runner = Runner(session, rundir.campaign, steps, run_file, operator=operator, yes=yes, ui=ui,
+                    resumed_from=resumed_from)
+    old_term = signal.signal(signal.SIGTERM, lambda *_: runner.request_stop("SIGTERM"))
+    try:
+        result = runner.run()
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+        problems = session.close()
+    result.shutdown_problems += problems
+    if as_json:
+        print_json(result.as_dict())
+    else:
+        colour = "green" if result.ok else "red"
+        console.print(f"[{colour}]{result.exit_reason}[/]  motors off: {result.motors_off}  "
+                      f"recording: {result.run_file}", highlight=False)
+        for p in result.shutdown_problems:
+            console.print(f"[yellow]shutdown: {p}[/]", highlight=False)
+    return 0 if result.ok else EXIT_FAILED
+
+
+def _load(campaign_file: Path, rig_file: Optional[Path]):
+    from rig.campaign import expand
+    from rig.config import ConfigError, check_campaign_limits, load_campaign, load_rig
+
+    rig_file = rig_file or experiment_file("sim_rig.yaml")
+    try:
+        rig = load_rig(rig_file)
+        camp = load_campaign(campaign_file)
+        check_campaign_limits(camp, rig.safety, str(campaign_file))
+    except ConfigError as exc:
+        fail("\n  ".join([f"{exc.source}: invalid"] + exc.problems))
+    return rig, camp, expand(camp)
+
+
+def _apply_sim_options(rig, sim_effect, sim_truth):
+    if (sim_effect or sim_truth) and rig.backend != "sim":
+        fail("--sim-effect and --sim-truth need a rig file with backend: sim")
+    return list(sim_effect or []), (str(sim_truth) if sim_truth else None)
+
+
+def run(
+    campaign: Path = typer.Argument(..., help="Campaign YAML (see experiments/)."),
+    rig_file: Optional[Path] = typer.Option(None, "--rig", help="Rig YAML; default: the built-in simulated rig."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output directory (default: the campaign's output_dir)."),
+    yes: bool = typer.Option(False, "--yes", help="Unattended: take wind speed and pitch from the file, no prompts."),
+    operator: Optional[str] = typer.Option(None, "--operator", help="Operator name for the record."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary (run_file, exit_reason, steps)."),
+    sim_effect: Optional[List[str]] = typer.Option(None, "--sim-effect", help="NAME:param=value,... (simulator only)."),
+    sim_truth: Optional[Path] = typer.Option(None, "--sim-truth", help="Ground-truth .npz (simulator only)."),
+) -> None:
+    """Run a campaign: one MCAP per run, both drives, the force sensor and the phase on one time base."""
+    from rig.runner.rundir import RunDir, RunDirError
+
+    rig, camp, steps = _load(campaign, rig_file)
+    effects, truth = _apply_sim_options(rig, sim_effect, sim_truth)
+    try:
+        rundir = RunDir.create(out or camp.output_dir, camp, rig)
+    except RunDirError as exc:
+        fail(str(exc))
+    raise typer.Exit(_execute(rundir, steps, yes=yes, as_json=as_json, operator=operator,
+                              sim_effects=effects, sim_truth=truth))
+
+
+def resume(
+    run_dir: Path = typer.Argument(..., help="The run directory of an interrupted campaign."),
+    yes: bool = typer.Option(False, "--yes"),
+    operator: Optional[str] = typer.Option(None, "--operator"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Continue an interrupted campaign after its last finished step, into a new file of the same run."""
+    from rig.campaign import expand
+    from rig.recorder import ManifestError
+    from rig.runner.rundir import RunDir, RunDirError
+
+    try:
+        rundir = RunDir.load(run_dir)
+        done = rundir.finished_indices()
+    except (RunDirError, ManifestError) as exc:
+        fail(str(exc))
+    steps = expand(rundir.campaign)
+    last = max(done) if done else -1
+    remaining = [s for s in steps if s.index > last]
+    if not remaining:
+        fail(f"{run_dir}: every step is finished already (last step {last}); nothing to resume")
+    raise typer.Exit(_execute(rundir, remaining, yes=yes, as_json=as_json, operator=operator,
+                              sim_effects=[], sim_truth=None, resumed_from=remaining[0].index))
+
+
+def demo(
+    full: bool = typer.Option(False, "--full", help="The report's whole zero-wind sweep (4 x 25 s)."),
+    out: Path = typer.Option(Path("runs"), "--out", help="Where the recording goes."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+) -> None:
+    """The main job on the built-in simulated rig: run quick_check.yaml (or the report's sweep with --full),
+    then say where the files are."""
+    from rig.runner.rundir import RunDir, RunDirError
+
+    camp_file = experiment_file("zero_wind_sweep.yaml" if full else "quick_check.yaml")
+    rig, camp, steps = _load(camp_file, experiment_file("sim_rig.yaml"))
+    try:
+        rundir = RunDir.create(out, camp, rig)
+    except RunDirError as exc:
+        fail(str(exc))
+    code = _execute(rundir, steps, yes=True, as_json=as_json, operator="demo", sim_effects=[], sim_truth=None)
+    if not as_json:
+        console.print(f"run directory: {rundir.path}", highlight=False)
+        console.print("open the .mcap in Foxglove (topics /phase, /drive1/state, /drive2/state, /events)",
+                      highlight=False)
+    raise typer.Exit(code)

@@ -1,0 +1,599 @@
+"""The campaign runner: both cranks jogging, the phase between them held (or timed, for comparison),
+telemetry and force data recorded to one MCAP per run, and a safe stop on every exit.
+
+One loop, one thread. Every tick it sends each drive one line — motion update (``JV=..;BG;``) if any,
+then the telemetry ``PX;TM;VX;IQ;`` (``MF;MO;`` every few ticks) — written back to back so the two
+drives cost one round trip; maps each drive's TM onto the host clock; measures the phase; trims crank 2;
+polls the force sensor; checks the interlocks; records; advances the step schedule. On a virtual clock
+the same loop runs faster than real time and deterministically.
+
+Every exit — finished, operator abort, Ctrl-C, SIGTERM, serial loss, drive fault, FSM over-range, a limit —
+goes through ``_shutdown``: ST then MO=0 on both drives (each attempted whatever the other did), the
+recording flushed and closed, the manifest updated, and one line saying why.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import subprocess
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from drivers.elmo import Command, ElmoConnectionError, ElmoError, ElmoException, ElmoTimeout
+from drivers.elmo.drive import transact_concurrently
+from drivers.units import counts_to_deg, hz_to_counts_per_s
+from rig.campaign import Step, estimated_duration_s, operator_change
+from rig.config import CampaignConfig, RigConfig
+from rig.runner.clockmap import ClockMap
+from rig.runner.interlocks import DriveReading, Interlock, default_interlocks
+from rig.runner.phase import AxisSample, PhaseEstimator, PhaseLock, PhaseTrajectory, measured_phase_deg, wrap_deg
+from rig.runner.sampling import SamplePhase
+from rig.runner.session import RigSession
+
+TELEMETRY = ("PX", "TM", "VX", "IQ")
+STATUS_EVERY = 5  # ticks between MF;MO; reads (fault detection latency ~ 5 ticks)
+RECORD_EVERY_S = 0.25
+PHASE_SETTLE_NS = 200_000_000  # after a planned phase move, before its errors count
+RESPONSE_LAG_LOOP_S = 0.016  # ~1/KP[3] of the position loop with the report's gains (62.5 /s)
+
+
+def _raw_phase_layout():
+    from rig.recorder import ProtoLayout
+
+    return ProtoLayout("rig.RawPhase", [("measured_deg", "double")])
+
+
+RAW_PHASE = _raw_phase_layout()
+
+
+class RunAbort(Exception):
+    """Raised inside the loop to end the run with ``reason``."""
+
+    def __init__(self, reason: str, fault: bool = True) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.fault = fault
+
+
+class StartupError(RuntimeError):
+    """A start-up check failed; nothing moved."""
+
+
+@dataclass
+class StepSummary:
+    index: int
+    f_hz: float
+    phs_deg: float
+    u_inf_m_s: float | None
+    pitch_deg: float | None
+    t_start_ns: int
+    t_end_ns: int
+    phase_error_max_deg: float
+    phase_error_rms_deg: float
+    n_samples: int
+
+    def as_dict(self) -> dict:
+        return {
+            "index": self.index,
+            "f_hz": self.f_hz,
+            "phs_deg": self.phs_deg,
+            "u_inf_m_s": self.u_inf_m_s,
+            "pitch_deg": self.pitch_deg,
+            "t_start_ns": self.t_start_ns,
+            "t_end_ns": self.t_end_ns,
+            "phase_error_deg": {"max": self.phase_error_max_deg, "rms": self.phase_error_rms_deg},
+            "n_samples": self.n_samples,
+        }
+
+
+@dataclass
+class RunResult:
+    run_file: Path
+    manifest_file: Path
+    exit_reason: str
+    ok: bool
+    steps: list[StepSummary]
+    motors_off: bool | None
+    shutdown_problems: list[str] = field(default_factory=list)
+    telemetry_hz: float = 0.0
+    duration_s: float = 0.0
+
+    def as_dict(self) -> dict:
+        return {
+            "run_file": str(self.run_file),
+            "manifest_file": str(self.manifest_file),
+            "exit_reason": self.exit_reason,
+            "ok": self.ok,
+            "motors_off": self.motors_off,
+            "shutdown_problems": self.shutdown_problems,
+            "telemetry_hz": self.telemetry_hz,
+            "duration_s": self.duration_s,
+            "steps": [s.as_dict() for s in self.steps],
+        }
+
+
+class Ui:
+    """What the runner tells a user interface (the CLI's rich panel, or nothing)."""
+
+    def start(self, campaign: str, n_steps: int, estimate_s: float) -> None: ...
+    def update(self, status: dict) -> None: ...
+    def step_done(self, summary: StepSummary) -> None: ...
+    def message(self, text: str) -> None: ...
+    def stop(self) -> None: ...
+    def ask(self, question: str) -> str:
+        raise RunAbort("operator input needed but this run has no console; use --yes with values in the file")
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def _line_bytes(cmds: list[Command]) -> int:
+    return sum(len(c.text) for c in cmds)
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=2,
+                             cwd=Path(__file__).resolve().parent)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def package_versions() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {}
+    for name in ("robird-rig", "pyserial", "numpy", "scipy", "mcap", "pydantic", "nidaqmx"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    out["python"] = platform.python_version()
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- runner
+class Runner:
+    def __init__(
+        self,
+        session: RigSession,
+        campaign: CampaignConfig,
+        steps: list[Step],
+        run_file: Path,
+        *,
+        operator: str | None = None,
+        yes: bool = False,
+        ui: Ui | None = None,
+        metadata: dict | None = None,
+        interlocks: list[Interlock] | None = None,
+        resumed_from: int | None = None,
+    ) -> None:
+        if not steps:
+            raise ValueError("nothing to run: the campaign has no steps left")
+        self.s = session
+        self.cfg: RigConfig = session.config
+        self.camp = campaign
+        self.steps = steps
+        self.run_file = Path(run_file)
+        self.operator = operator or campaign.operator.name or "unknown"
+        self.yes = yes
+        self.ui = ui or Ui()
+        self.clock = session.clock
+        self.metadata = metadata or {}
+        self.interlocks = interlocks if interlocks is not None else default_interlocks(self.cfg.safety)
+        self.resumed_from = resumed_from
+        d1, d2 = session.drives
+        self.d1, self.d2 = d1, d2
+        self.cpr = [dc.counts_per_rev for dc in self.cfg.drives]
+        self.dirs = [dc.direction for dc in self.cfg.drives]
+        self.byte_ns = [10e9 / dc.baud for dc in self.cfg.drives]
+        self.maps = [ClockMap(), ClockMap()]
+        self.sampling = [SamplePhase(dc.loop_period_us) for dc in self.cfg.drives]
+        self.lock = PhaseLock(self.cpr[1])
+        # how a new jog speed shows in the position: the drive's SF smoothing (about half of SF) plus the
+        # position loop's lag; the estimator predicts with it and the reference is passed through it
+        self.response_lag_s = self.cfg.drives[1].profile.SF * 1e-3 / 2 + RESPONSE_LAG_LOOP_S
+        self.estimator = PhaseEstimator(lag_s=self.response_lag_s)
+        self._stop_request: str | None = None
+        self._stop_lock = threading.Lock()
+        self._pause = False
+        self.fsm_over_range: str | None = None
+        # telemetry buffers (flushed to the recorder every RECORD_EVERY_S)
+        self._buf: dict[str, list] = {}
+        self._last_record_ns = 0
+        self.n_ticks = 0
+
+    # -------------------------------------------------------------- external control (threads, signals)
+    def request_stop(self, reason: str) -> None:
+        """Ask the loop to end at the next tick with ``reason`` (thread- and signal-safe)."""
+        with self._stop_lock:
+            if self._stop_request is None:
+                self._stop_request = reason
+
+    def toggle_pause(self) -> None:
+        self._pause = not self._pause
+
+    # -------------------------------------------------------------- start-up checks
+    def startup_checks(self) -> list[str]:
+        """Identity, faults, limits, gains, tare. Returns warnings; raises StartupError on a failed check."""
+        warnings: list[str] = []
+        problems: list[str] = []
+        safety = self.cfg.safety
+        for d, dc in zip(self.s.drives, self.cfg.drives):
+            try:
+                vr = str(d.query("VR"))
+                if dc.expect_firmware not in vr:
+                    problems.append(f"{dc.name}: VR {vr!r} does not contain {dc.expect_firmware!r}")
+                mf = d.motor_failure()
+                if not mf.ok:
+                    problems.append(f"{dc.name}: motor failure latched: {mf}; clear the cause, then MO=1 clears MF")
+                d.motor_off()
+                d.set_unit_mode(5)
+                d.set("PX", 0)
+                d.set_limits(max_position_error_counts=safety.max_position_error_counts,
+                             peak_current_a=safety.peak_current_a, peak_duration_s=safety.peak_duration_s,
+                             continuous_current_a=safety.continuous_current_a)
+                g = dc.gains
+                d.set_gains(kp=g.KP, ki=g.KI, ff=g.FF, gs=g.GS)
+                p = dc.profile
+                d.set_profile(accel_counts_s2=p.AC, decel_counts_s2=p.DC, stop_decel_counts_s2=p.SD,
+                              smoothing_ms=p.SF)
+                lim = d.get_limits()
+                if int(lim["ER[3]"]) != safety.max_position_error_counts:
+                    problems.append(f"{dc.name}: ER[3] reads {lim['ER[3]']} after setting "
+                                    f"{safety.max_position_error_counts}")
+            except ElmoException as exc:
+                problems.append(f"{dc.name}: {exc}")
+        if self.cfg.fsm.source != "none" and self.s.daq is None:
+            warnings.append("no force sensor: recording drives and phase only")
+        if self.s.daq is not None and self.cfg.fsm.tare is None:
+            warnings.append("no tare file (fsm.tare): forces include the setup's weight; run `rig tare` first")
+        if problems:
+            raise StartupError("refusing to start: " + "; ".join(problems))
+        return warnings
+
+    # -------------------------------------------------------------- main
+    def run(self) -> RunResult:
+        from rig.recorder import RunManifest, RunRecorder, manifest_path_for
+
+        clock = self.clock
+        rec = None
+        manifest = None
+        summaries: list[StepSummary] = []
+        reason = "finished"
+        fault = False
+        t_run0 = clock.now_ns()
+        try:
+            warnings = self.startup_checks()
+            meta = {
+                "rig": self.cfg.model_dump(mode="json"),
+                "campaign": self.camp.model_dump(mode="json"),
+                "steps": [s.as_dict() for s in self.steps],
+                "operator": self.operator,
+                "git_commit": git_commit(),
+                "package_versions": package_versions(),
+                "host": platform.node(),
+                "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "clock": "virtual" if getattr(clock, "virtual", False) else "monotonic",
+                "resumed_from_step": self.resumed_from,
+                **self.metadata,
+            }
+            rec = RunRecorder(self.run_file, metadata=meta, clock=clock)
+            rec.add_proto_topic("/phase/raw", RAW_PHASE)
+            manifest = RunManifest.create(self.run_file, campaign=self.camp.name,
+                                          resumed_from=self.resumed_from)
+            self._event(rec, "run_start", f"campaign {self.camp.name}: {len(self.steps)} steps")
+            rec.write_json("/campaign", clock.now_ns(), {
+                "name": self.camp.name, "state": "resumed" if self.resumed_from is not None else "started",
+                "n_steps": len(self.steps), "steps_done": 0})
+            for w in warnings + self.s.notes:
+                self._event(rec, "warning", w, level="warning")
+                self.ui.message(f"warning: {w}")
+            self.ui.start(self.camp.name, len(self.steps),
+                          estimated_duration_s(self.steps, self.camp.ramp_hz_per_s, self.camp.settle_s))
+            self._loop(rec, manifest, summaries)
+        except RunAbort as exc:
+            reason, fault = exc.reason, exc.fault
+        except StartupError as exc:
+            reason, fault = str(exc), True
+        except KeyboardInterrupt:
+            reason, fault = "Ctrl-C", False
+        except Exception as exc:  # noqa: BLE001 - any bug still ends with the motors off
+            reason, fault = f"internal error: {type(exc).__name__}: {exc}", True
+        problems, motors_off = self._shutdown(rec, fault, reason)
+        if manifest is not None:
+            try:
+                if reason == "finished":
+                    manifest.finish()
+                else:
+                    manifest.abort(reason)
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"manifest update failed: {exc}")
+        self.ui.stop()
+        duration = (clock.now_ns() - t_run0) * 1e-9
+        return RunResult(
+            run_file=self.run_file,
+            manifest_file=manifest_path_for(self.run_file),
+            exit_reason=reason,
+            ok=reason == "finished" and not problems,
+            steps=summaries,
+            motors_off=motors_off,
+            shutdown_problems=problems,
+            telemetry_hz=self.n_ticks / duration if duration > 0 else 0.0,
+            duration_s=duration,
+        )
+
+    # -------------------------------------------------------------- the loop
+    def _loop(self, rec, manifest, summaries: list[StepSummary]) -> None:
+        clock = self.clock
+        camp = self.camp
+        tick_ns = int(1e9 / camp.telemetry_hz)
+        ramp = camp.ramp_hz_per_s
+        for d in self.s.drives:
+            d.motor_on()
+        for d in self.s.drives:
+            d.jog(0)
+        f_cmd = 0.0  # commanded crank frequency (ramped)
+        trim = 0.0  # crank 2 speed trim, counts/s
+        sent_jv = [0, 0]
+        last_t = clock.now_ns()
+        phase_target = 0.0
+        traj: PhaseTrajectory | None = None
+        ref_f: float | None = None  # the reference as the drive can follow it
+        u_cmd_deg_s = 0.0  # commanded speed difference crank1 - crank2 in effect, for the estimator
+        prev_step: Step | None = None
+        if self.s.daq is not None:
+            self.s.daq.start()
+        for step in self.steps:
+            change = operator_change(prev_step, step)
+            if change:
+                f_cmd, trim = self._operator_settings(rec, step, change, f_cmd, sent_jv)
+            # --- schedule of this step: frequency ramp, settling, dwell; the phase moves on a planned path
+            state = "ramp" if step.f_hz != f_cmd else "dwell"
+            if step.phs_deg != phase_target or traj is None:
+                v_for_plan = hz_to_counts_per_s(max(step.f_hz, f_cmd, 0.1), self.cpr[1])
+                traj = PhaseTrajectory(traj.reference(clock.now_ns()) if traj else 0.0, step.phs_deg,
+                                       clock.now_ns(), v_for_plan, self.cpr[1])
+            phase_target = step.phs_deg
+            self._record_step(rec, step, "start")
+            t_dwell0 = clock.now_ns() if state == "dwell" else None
+            t_settle_end = None
+            errs: list[float] = []
+            t_step0 = clock.now_ns()
+            while True:
+                now = clock.now_ns()
+                if self._stop_request:
+                    raise RunAbort(self._stop_request, fault=False)
+                if self.fsm_over_range:
+                    raise RunAbort(self.fsm_over_range)
+                dt = (now - last_t) * 1e-9
+                last_t = now
+                # frequency ramp
+                if state == "ramp":
+                    if abs(step.f_hz - f_cmd) <= ramp * dt:
+                        f_cmd = step.f_hz
+                        state = "settle"
+                        t_settle_end = now + int(camp.settle_s * 1e9)
+                    else:
+                        f_cmd += math.copysign(ramp * dt, step.f_hz - f_cmd)
+                elif state == "settle" and now >= t_settle_end:
+                    state = "dwell"
+                    t_dwell0 = now
+                    self._record_step(rec, step, "settled")
+                elif state == "dwell" and now - t_dwell0 >= step.dwell_s * 1e9 and not self._pause:
+                    break
+                v_nom = [hz_to_counts_per_s(f_cmd, c) * d for c, d in zip(self.cpr, self.dirs)]
+                extra = traj.feedforward_counts_s(now)
+                jv = [int(round(v_nom[0])), int(round(v_nom[1] + (trim + extra) * self.dirs[1]))]
+                # telemetry first, so both drives sample PX at the same moment after the write; the motion
+                # update rides at the end of the same line (it takes effect ~1 ms later, one line per tick)
+                status_tick = self.n_ticks % STATUS_EVERY == 0
+                lines = [[Command(n) for n in TELEMETRY], [Command(n) for n in TELEMETRY]]
+                for i in range(2):
+                    if status_tick:
+                        lines[i] += [Command("MF"), Command("MO")]
+                    if jv[i] != sent_jv[i]:
+                        lines[i] += [Command("JV", None, jv[i]), Command("BG")]
+                results = transact_concurrently([(self.d1, lines[0]), (self.d2, lines[1])])
+                readings: list[DriveReading] = []
+                samples: list[AxisSample] = []
+                for i, r in enumerate(results):
+                    name = self.cfg.drives[i].name
+                    if isinstance(r, ElmoConnectionError):
+                        raise RunAbort(f"serial loss on {name}: {r.reason}")
+                    if isinstance(r, ElmoTimeout):
+                        raise RunAbort(f"serial loss on {name}: no reply within {r.timeout_s * 1000:.0f} ms")
+                    if isinstance(r, ElmoError):
+                        raise RunAbort(self._explain_refusal(i, r))
+                    if isinstance(r, ElmoException):
+                        raise RunAbort(f"serial error on {name}: {r}")
+                    sent_jv[i] = jv[i]
+                    tm = int(r["TM"])
+                    # the drive read TM when the "TM;" terminator (byte 6 of the line) reached it; the PX query
+                    # came three bytes earlier and reports the drive's latest loop sample before that
+                    t_tm = r.t_write_ns + 6 * self.byte_ns[i]
+                    tm_unwrapped = self.maps[i].add(tm, int(t_tm))
+                    px, vx, iq = int(r["PX"]), float(r["VX"]), float(r["IQ"])
+                    tm_px_query = tm_unwrapped - 3 * self.byte_ns[i] * 1e-3
+                    self.sampling[i].add(tm_px_query, px, vx)
+                    tm_sample = self.sampling[i].sample_tm(tm_px_query)
+                    fit = self.maps[i].fit
+                    if fit is not None:
+                        t_host = self.maps[i].to_host_ns(tm_unwrapped)
+                        t_px = self.maps[i].to_host_ns(tm_sample)
+                    else:
+                        t_host = t_tm
+                        t_px = t_tm - (tm_unwrapped - tm_sample) * 1e3
+                    samples.append(AxisSample(t_px, px * self.dirs[i], vx * self.dirs[i]))
+                    readings.append(DriveReading(name, px, vx, iq,
+                                                 int(r["MF"]) if status_tick else None,
+                                                 int(r["MO"]) if status_tick else None))
+                    self._buffer(f"/drive{i + 1}/state", now, t_host_ns=int(t_host), tm_us=tm, px_counts=px,
+                                 vx_counts_s=vx, iq_a=iq, t_write_ns=r.t_write_ns, t_done_ns=r.t_done_ns)
+                raw = measured_phase_deg(samples[0], samples[1], self.cpr[0])
+                phase = self.estimator.update(samples[0].t_ns, raw, u_cmd_deg_s)
+                # the phase can follow the planned path only through the drive's response lag
+                a_lag = 1.0 - math.exp(-dt / self.response_lag_s) if dt > 0 else 0.0
+                ref_path = traj.reference(now)
+                ref = ref_path if ref_f is None else ref_f + a_lag * (ref_path - ref_f)
+                ref_f = ref
+                err = wrap_deg(ref - phase)
+                if camp.phase_strategy == "lock":
+                    trim = self.lock.trim_counts_s(err, now, v_nom[1], integrate=traj.done(now))
+                u_cmd_deg_s = counts_to_deg(abs(jv[0]) - abs(jv[1]), self.cpr[0])
+                self._buffer("/phase", now, target_deg=ref, measured_deg=phase, error_deg=err,
+                             trim_counts_s=trim + extra)
+                self._buffer("/phase/raw", now, measured_deg=raw)
+                checked = state == "dwell" and traj.done(now - PHASE_SETTLE_NS)
+                if checked:
+                    errs.append(err)
+                for lock in self.interlocks:
+                    why = lock.check(now, readings, err, checked and camp.phase_strategy == "lock")
+                    if why:
+                        raise RunAbort(why)
+                self._poll_fsm(rec)
+                self.n_ticks += 1
+                if now - self._last_record_ns >= RECORD_EVERY_S * 1e9:
+                    self._flush_buffers(rec)
+                    self._last_record_ns = now
+                    self.ui.update({"step": step, "state": state, "f_cmd": f_cmd, "phase": phase, "error": err,
+                                    "iq": [rd.iq_a for rd in readings], "t_ns": now,
+                                    "paused": self._pause})
+                # pace the loop
+                next_t = now + tick_ns
+                if clock.now_ns() < next_t:
+                    clock.sleep_until_ns(next_t)
+            # step finished
+            e = np.abs(np.asarray(errs)) if errs else np.array([math.nan])
+            summ = StepSummary(step.index, step.f_hz, step.phs_deg, step.u_inf_m_s, step.pitch_deg,
+                               t_step0, clock.now_ns(), float(np.max(e)), float(np.sqrt(np.mean(e**2))), len(errs))
+            summaries.append(summ)
+            self._flush_buffers(rec)
+            self._record_step(rec, step, "end", duration_s=(summ.t_end_ns - summ.t_start_ns) * 1e-9)
+            manifest.add_step(step.index, step.as_dict(), summ.t_start_ns, summ.t_end_ns)
+            rec.write_json("/campaign", clock.now_ns(), {"name": camp.name, "state": "progress",
+                                                         "n_steps": len(self.steps),
+                                                         "steps_done": len(summaries)})
+            self.ui.step_done(summ)
+            prev_step = step
+        # graceful ramp down
+        self._ramp_down(f_cmd, trim)
+        rec.write_json("/campaign", clock.now_ns(), {"name": camp.name, "state": "finished",
+                                                     "n_steps": len(self.steps), "steps_done": len(summaries)})
+
+    def _explain_refusal(self, i: int, err: ElmoError) -> str:
+        """A drive refused a command in the middle of a run: name the motor failure behind it, if any."""
+        name = self.cfg.drives[i].name
+        try:
+            mf = self.s.drives[i].motor_failure()
+        except ElmoException:
+            mf = None
+        if mf is not None and not mf.ok:
+            return f"drive fault on {name}: {mf}; it then refused {err.command!r} (EC {err.code}: {err.meaning})"
+        return f"drive fault on {name}: {err}"
+
+    def _ramp_down(self, f_cmd: float, trim: float) -> None:
+        clock = self.clock
+        ramp = self.camp.ramp_hz_per_s
+        tick_ns = int(1e9 / self.camp.telemetry_hz)
+        last = clock.now_ns()
+        while f_cmd > 0:
+            now = clock.now_ns()
+            f_cmd = max(0.0, f_cmd - ramp * (now - last) * 1e-9)
+            last = now
+            trim *= 0.9
+            jv = [int(round(hz_to_counts_per_s(f_cmd, c) * d)) for c, d in zip(self.cpr, self.dirs)]
+            res = transact_concurrently([(self.d1, [Command("JV", None, jv[0]), Command("BG")]),
+                                         (self.d2, [Command("JV", None, jv[1]), Command("BG")])])
+            for i, r in enumerate(res):
+                if isinstance(r, ElmoException):
+                    raise RunAbort(f"serial error on {self.cfg.drives[i].name} while ramping down: {r}")
+            clock.sleep_until_ns(now + tick_ns)
+
+    def _operator_settings(self, rec, step: Step, change: dict, f_cmd: float, sent_jv: list[int]):
+        """Bring the wing to rest, have the operator set wind speed / pitch, record the answer."""
+        if f_cmd > 0:
+            self._ramp_down(f_cmd, 0.0)
+            sent_jv[0] = sent_jv[1] = 0
+        text = ", ".join(f"{k} = {v:g}" for k, v in change.items())
+        if self.camp.operator.prompt and not self.yes:
+            answer = self.ui.ask(f"set {text}, then press Enter (or type what you set)")
+        else:
+            answer = "(unattended: values from the campaign file)"
+        rec.write_json("/operator", self.clock.now_ns(), {"operator": self.operator, "action": "set",
+                                                          "text": f"{text}: {answer}".strip()})
+        self._event(rec, "operator", f"operator set {text}", data={**change, "answer": answer})
+        self.lock.reset()
+        return 0.0, 0.0
+
+    # -------------------------------------------------------------- recording helpers
+    def _buffer(self, topic: str, t_ns: int, **fields: float) -> None:
+        b = self._buf.setdefault(topic, [])
+        b.append((t_ns, fields))
+
+    def _flush_buffers(self, rec) -> None:
+        for topic, rows in self._buf.items():
+            if not rows:
+                continue
+            t = np.array([r[0] for r in rows], dtype=np.int64)
+            keys = rows[0][1].keys()
+            cols = {k: np.array([r[1][k] for r in rows]) for k in keys}
+            rec.write_samples(topic, t, cols)
+            rows.clear()
+
+    def _record_step(self, rec, step: Step, state: str, **extra) -> None:
+        obj: dict[str, Any] = {"index": step.index, "state": state, "frequency_hz": step.f_hz,
+                               "phase_deg": step.phs_deg, "parameters": step.as_dict()}
+        if step.u_inf_m_s is not None:
+            obj["wind_m_s"] = step.u_inf_m_s
+        if step.pitch_deg is not None:
+            obj["pitch_deg"] = step.pitch_deg
+        obj.update(extra)
+        rec.write_json("/step", self.clock.now_ns(), obj)
+
+    def _event(self, rec, kind: str, message: str, level: str = "info", data: dict | None = None) -> None:
+        obj = {"kind": kind, "level": level, "message": message, "source": "runner"}
+        if data:
+            obj["data"] = data
+        rec.write_json("/events", self.clock.now_ns(), obj)
+
+    def _poll_fsm(self, rec) -> None:
+        return None  # the force-sensor stream is added with the simulated DAQ
+
+    # -------------------------------------------------------------- shutdown
+    def _shutdown(self, rec, fault: bool, reason: str) -> tuple[list[str], bool | None]:
+        """ST then MO=0 on both drives, each attempted whatever happened before; then the recording."""
+        problems: list[str] = []
+        for d in self.s.drives:
+            problems += [f"{d.name}: {p}" for p in d.safe_off()]
+        motors_off: bool | None = True
+        for d in self.s.drives:
+            try:
+                if d.query_int("MO") != 0:
+                    motors_off = False
+                    problems.append(f"{d.name}: MO still 1 after MO=0")
+            except ElmoException:
+                motors_off = None  # cannot confirm over a lost line
+        if self.s.daq is not None:
+            try:
+                self.s.daq.stop()
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"DAQ stop failed: {exc}")
+        if rec is not None:
+            try:
+                self._flush_buffers(rec)
+                self._event(rec, "stop", reason, level="error" if fault else "info",
+                            data={"motors_off": motors_off, "problems": problems})
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"recording the stop failed: {exc}")
+            try:
+                rec.close()
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"closing the recording failed: {exc}")
+        return problems, motors_off

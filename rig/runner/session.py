@@ -1,0 +1,130 @@
+"""Open the rig a config describes: two ElmoDrives (+ the force sensor) on hardware or on the simulator.
+
+The simulator is reached only here and only when the config says ``backend: sim`` (DESIGN §3 import
+direction); the rest of the runner sees ElmoDrives and a DAQ source either way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from drivers.clock import Clock, RealClock, VirtualClock
+from drivers.elmo import ElmoDrive, ElmoException
+from rig.config import RigConfig
+
+
+class SessionError(RuntimeError):
+    """The rig could not be opened; the message says which part and what to do."""
+
+
+@dataclass
+class RigSession:
+    config: RigConfig
+    clock: Clock
+    drives: list[ElmoDrive]
+    daq: Any = None  # a drivers.fsm DaqSource or None
+    sim: Any = None  # sim_backends.simrig.SimulatedRig when backend is sim
+    notes: list[str] = field(default_factory=list)
+    _closed: bool = False
+
+    def close(self) -> list[str]:
+        """Close ports, DAQ and simulator (idempotent). Does not move motors: the runner stops them first."""
+        problems: list[str] = []
+        if self._closed:
+            return problems
+        self._closed = True
+        for d in self.drives:
+            try:
+                d.close()
+            except Exception as exc:  # noqa: BLE001 - report and continue
+                problems.append(f"{d.name}: close failed: {exc}")
+        if self.daq is not None:
+            try:
+                self.daq.close()
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"DAQ close failed: {exc}")
+        if self.sim is not None:
+            try:
+                self.sim.close()
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"simulator close failed: {exc}")
+        return problems
+
+
+def open_session(cfg: RigConfig, *, sim_effects: list[str] | None = None, sim_truth: str | None = None) -> RigSession:
+    if cfg.backend == "sim":
+        return _open_sim(cfg, sim_effects or [], sim_truth)
+    return _open_hardware(cfg)
+
+
+def _open_drives(cfg: RigConfig, urls: list[str], clock: Clock) -> list[ElmoDrive]:
+    drives: list[ElmoDrive] = []
+    try:
+        for dc, url in zip(cfg.drives, urls):
+            drives.append(ElmoDrive(url, baudrate=dc.baud, timeout_s=dc.timeout_s, clock=clock, name=dc.name))
+    except ElmoException as exc:
+        for d in drives:
+            d.close()
+        raise SessionError(f"cannot open the drives: {exc}") from None
+    return drives
+
+
+def _open_hardware(cfg: RigConfig) -> RigSession:
+    clock = RealClock()
+    drives = _open_drives(cfg, [d.port for d in cfg.drives], clock)
+    daq = None
+    notes: list[str] = []
+    if cfg.fsm.source == "nidaqmx":
+        from drivers.fsm import DaqError, NidaqmxSource
+
+        try:
+            daq = NidaqmxSource(device=cfg.fsm.device, channels=cfg.fsm.channels, rate_hz=cfg.fsm.rate_hz)
+        except DaqError as exc:
+            for d in drives:
+                d.close()
+            raise SessionError(str(exc)) from None
+    elif cfg.fsm.source == "socket":
+        from drivers.fsm import SocketDaqSource
+
+        if not cfg.fsm.socket:
+            raise SessionError("fsm.source is 'socket' but fsm.socket (host:port) is not set")
+        daq = SocketDaqSource.from_address(cfg.fsm.socket)
+    elif cfg.fsm.source == "sim":
+        notes.append("fsm.source 'sim' needs backend 'sim'; recording without the force sensor")
+    return RigSession(cfg, clock, drives, daq=daq, notes=notes)
+
+
+def _open_sim(cfg: RigConfig, sim_effects: list[str], sim_truth: str | None) -> RigSession:
+    import sim_backends  # noqa: F401  (registers elmosim://)
+    from sim_backends.simrig import SimRigConfig, SimulatedRig
+    from sim_backends.whistle.config import WhistleConfig
+    from sim_backends.wire import WireConfig
+
+    s = cfg.sim
+    if sim_effects:
+        raise SessionError(
+            f"simulator effects ({', '.join(sim_effects)}) are not available yet in this version of the simulator"
+        )
+    baud = cfg.drives[0].baud
+    if any(d.baud != baud for d in cfg.drives):
+        raise SessionError("the simulated rig runs both drives at one baud rate; set the same drives[*].baud")
+    skews = (-10.0, 10.0) if s.realistic else (0.0, 0.0)  # two crystals 20 ppm apart
+    offsets = (1_000_000, 2_345_678_901) if s.realistic else (0, 0)
+    wcfgs = [
+        WhistleConfig(name=dc.name, counts_per_rev=dc.counts_per_rev, tm_skew_ppm=sk, tm_offset_us=off)
+        for dc, sk, off in zip(cfg.drives, skews, offsets)
+    ]
+    wire = WireConfig(baud=baud, latency_us=s.latency_us if s.realistic else 0.0,
+                      jitter_us=s.jitter_us if s.realistic else 0.0)
+    clock: Clock = VirtualClock() if s.clock == "virtual" else RealClock()
+    scfg = SimRigConfig(n_drives=2, baud=baud, wire=wire, drives=wcfgs, seed=s.seed)
+    sim = SimulatedRig.in_process(scfg, clock=clock)
+    drives = _open_drives(cfg, sim.urls, clock)
+    notes = []
+    daq = None
+    if cfg.fsm.source in ("sim",) and hasattr(sim, "daq_source"):
+        daq = sim.daq_source(rate_hz=cfg.fsm.rate_hz)
+    elif cfg.fsm.source != "none":
+        notes.append("the simulated rig has no force sensor yet; recording drives and phase only")
+    return RigSession(cfg, clock, drives, daq=daq, sim=sim, notes=notes)

@@ -1,0 +1,227 @@
+"""The runner end to end on the in-process simulated rig (virtual clock), and every exit path of DESIGN §5:
+both motors end stopped and off (the simulator's log shows ST then MO=0), the recording is a valid MCAP,
+the manifest says how the run ended, and the reason names the cause."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from drivers.elmo import codes
+from rig.campaign import expand
+from rig.cli.run_cmds import experiment_file
+from rig.config import load_rig, parse_campaign
+from rig.recorder import RunManifest, manifest_path_for, read_metadata, read_topics
+from rig.runner.runner import Runner
+from rig.runner.session import open_session
+
+CAMPAIGN = {
+    "name": "t",
+    "steps": [
+        {"f_hz": 2, "phs_deg": 0, "dwell_s": 1.0},
+        {"f_hz": 2, "phs_deg": 7, "dwell_s": 1.0},
+        {"f_hz": 4, "phs_deg": 7, "dwell_s": 1.0},
+    ],
+    "ramp_hz_per_s": 8,
+    "settle_s": 0.3,
+}
+
+
+def make(tmp_path: Path, campaign: dict | None = None, **safety):
+    rig = load_rig(experiment_file("sim_rig.yaml"))
+    for k, v in safety.items():
+        setattr(rig.safety, k, v)
+    camp = parse_campaign(campaign or CAMPAIGN)
+    session = open_session(rig)
+    runner = Runner(session, camp, expand(camp), tmp_path / "run.mcap")
+    return runner, session
+
+
+def at_time(session, t_s: float, fn):
+    """Call ``fn()`` once, when the simulation passes ``t_s`` after now."""
+    rt = session.sim.runtime
+    t_fire = rt.t_ns + int(t_s * 1e9)
+    fired = []
+
+    def hook(r):
+        if not fired and r.t_ns >= t_fire:
+            fired.append(True)
+            fn()
+
+    rt.add_step_hook(hook)
+    return fired
+
+
+def assert_safe_end(session, result):
+    for d in session.sim.runtime.drives:
+        assert not d.motor_on, f"{d.config.name} still on after: {result.exit_reason}"
+    for d in session.sim.runtime.drives:
+        cmds = [c.upper().rstrip(";") for _, c, _ in d.log]
+        if "MO=0" in cmds:
+            last_mo0 = len(cmds) - 1 - cmds[::-1].index("MO=0")
+            assert "ST" in cmds[:last_mo0], f"{d.config.name}: MO=0 without ST before it"
+            assert cmds[:last_mo0][::-1].index("ST") < 6, "ST is not part of the shutdown"
+
+
+def assert_valid_recording(result):
+    topics = read_topics(result.run_file)
+    assert "/events" in topics and "/phase" in topics
+    meta = read_metadata(result.run_file)["rig"]
+    assert meta["campaign"]["name"] == "t" and "git_commit" in meta and "package_versions" in meta
+    return topics
+
+
+def test_campaign_finishes_phase_locked_and_recorded(tmp_path):
+    runner, session = make(tmp_path)
+    result = runner.run()
+    session.close()
+    assert result.exit_reason == "finished" and result.ok and result.motors_off
+    assert [s.index for s in result.steps] == [0, 1, 2]
+    for s in result.steps:
+        assert s.n_samples > 20
+        assert s.phase_error_max_deg < 0.1, s  # (filtered) measured phase error during the dwell
+    assert result.telemetry_hz >= 80  # both drives, one round trip per tick at 57600 baud
+    topics = assert_valid_recording(result)
+    d1 = topics["/drive1/state"]
+    assert len(d1["t_ns"]) > 200 and d1["vx_counts_s"].max() == pytest.approx(144000, rel=0.02)
+    ph = topics["/phase"]
+    assert abs(ph["measured_deg"][-len(ph["t_ns"]) // 10:].mean() - 7.0) < 0.5  # the end is at 7°
+    man = RunManifest.load(manifest_path_for(result.run_file))
+    assert man.status == "finished" and man.finished_indices == {0, 1, 2}
+    assert_safe_end(session, result)
+    summary = result.as_dict()
+    assert {"run_file", "exit_reason", "steps"} <= set(summary)
+    assert {"f_hz", "phs_deg", "phase_error_deg"} <= set(summary["steps"][0])
+    assert set(summary["steps"][0]["phase_error_deg"]) == {"max", "rms"}
+
+
+def test_true_phase_is_held_against_20_ppm_clock_skew(tmp_path):
+    """The lock holds the true (simulator) phase, not just its own measurement."""
+    import math
+
+    camp = {"name": "t", "steps": [{"f_hz": 4, "phs_deg": 7, "dwell_s": 4.0}], "ramp_hz_per_s": 8, "settle_s": 0.5}
+    runner, session = make(tmp_path, camp)
+    rt = session.sim.runtime
+    truth = []
+    rt.add_step_hook(lambda r: truth.append((r.t_ns, math.degrees(r.plant.crank_angle_rad(0)
+                                                                 - r.plant.crank_angle_rad(1))))
+                     if r.steps % 8 == 0 else None)
+    t0 = rt.t_ns
+    result = runner.run()
+    session.close()
+    assert result.ok
+    # the dwell: after ramp (0.5 s) + settle (0.5 s) + phase move and its settling (~1 s)
+    errs = [abs(p - 7.0) for t, p in truth if 2.0e9 < t - t0 < 5.0e9]
+    assert len(errs) > 100
+    assert max(errs) < 0.05
+
+
+@pytest.mark.parametrize("which", [0, 1])
+def test_drive_fault_stops_both(tmp_path, which):
+    runner, session = make(tmp_path)
+    at_time(session, 1.5, lambda: session.sim.runtime.drives[which].trip(codes.MF_PEAK_CURRENT))
+    result = runner.run()
+    session.close()
+    name = f"drive{which + 1}"
+    assert result.exit_reason.startswith(f"drive fault on {name}") and "peak_current" in result.exit_reason
+    assert not result.ok
+    assert_safe_end(session, result)
+    assert_valid_recording(result)
+    man = RunManifest.load(manifest_path_for(result.run_file))
+    assert man.status == "aborted" and "drive fault" in man.reason
+
+
+def test_position_error_fault(tmp_path):
+    # ER[3] = 500 counts (5°) trips before the phase interlock (opened wide here) would
+    runner, session = make(tmp_path, max_position_error_counts=500, max_phase_error_deg=45.0)
+    # a blocked crank: a huge load torque on crank 1 makes the position error exceed ER[3]
+    at_time(session, 1.2, lambda: session.sim.plant.load_torque_nm.__setitem__(0, -50.0))
+    result = runner.run()
+    session.close()
+    assert result.exit_reason.startswith("drive fault on drive1") and "position_error" in result.exit_reason
+    assert_safe_end(session, result)
+
+
+def test_serial_loss_names_the_drive_and_turns_the_other_off(tmp_path):
+    runner, session = make(tmp_path)
+    at_time(session, 1.0, lambda: session.sim.links[1].disconnect())
+    result = runner.run()
+    assert result.exit_reason.startswith("serial loss on drive2")
+    assert result.motors_off is None  # drive 2 cannot be reached to confirm
+    assert not session.sim.runtime.drives[0].motor_on
+    assert any("drive2" in p for p in result.shutdown_problems)
+    session.close()
+    assert_valid_recording(result)
+
+
+def test_ctrl_c(tmp_path):
+    runner, session = make(tmp_path)
+
+    def interrupt():
+        raise KeyboardInterrupt
+
+    at_time(session, 1.0, interrupt)
+    result = runner.run()
+    session.close()
+    assert result.exit_reason == "Ctrl-C"
+    assert_safe_end(session, result)
+    assert_valid_recording(result)
+
+
+def test_sigterm_request(tmp_path):
+    runner, session = make(tmp_path)
+    at_time(session, 1.0, lambda: runner.request_stop("SIGTERM"))
+    result = runner.run()
+    session.close()
+    assert result.exit_reason == "SIGTERM" and result.motors_off
+    assert_safe_end(session, result)
+
+
+def test_phase_error_limit(tmp_path):
+    runner, session = make(tmp_path, max_phase_error_deg=0.5)
+    # a brief hard push on crank 2 knocks the phase off by more than the limit
+    at_time(session, 2.5, lambda: session.sim.plant.load_torque_nm.__setitem__(1, 3.0))
+    result = runner.run()
+    session.close()
+    assert result.exit_reason.startswith("limit: phase error")
+    assert_safe_end(session, result)
+
+
+def test_internal_error_still_stops_the_motors(tmp_path, monkeypatch):
+    runner, session = make(tmp_path)
+    calls = {"n": 0}
+    orig = runner._poll_fsm
+
+    def broken(rec):
+        calls["n"] += 1
+        if calls["n"] == 50:
+            raise ZeroDivisionError("bug in the FSM thread")
+        return orig(rec)
+
+    monkeypatch.setattr(runner, "_poll_fsm", broken)
+    result = runner.run()
+    session.close()
+    assert result.exit_reason.startswith("internal error: ZeroDivisionError")
+    assert_safe_end(session, result)
+
+
+def test_refuses_to_start_with_a_latched_fault(tmp_path):
+    runner, session = make(tmp_path)
+    session.sim.runtime.drives[1].trip(codes.MF_POSITION_ERROR)
+    result = runner.run()
+    session.close()
+    assert result.exit_reason.startswith("refusing to start") and "drive2" in result.exit_reason
+    for d in session.sim.runtime.drives:
+        assert "MO=1" not in [c.upper() for _, c, _ in d.log]  # nothing moved
+    assert not result.steps
+
+
+def test_unusable_output_directory_is_a_clear_error(tmp_path):
+    from rig.runner.rundir import RunDir, RunDirError
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    rig = load_rig(experiment_file("sim_rig.yaml"))
+    with pytest.raises(RunDirError, match="cannot create the output directory .*--out"):
+        RunDir.create(blocker / "runs", parse_campaign(CAMPAIGN), rig)
