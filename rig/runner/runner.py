@@ -34,12 +34,14 @@ from rig.config import CampaignConfig, RigConfig
 from rig.runner.clockmap import ClockMap
 from rig.runner.interlocks import DriveReading, Interlock, default_interlocks
 from rig.runner.phase import AxisSample, PhaseEstimator, PhaseLock, PhaseTrajectory, measured_phase_deg, wrap_deg
+from rig.runner.fsm_pump import FsmPump
 from rig.runner.sampling import SamplePhase
 from rig.runner.session import RigSession
 
 TELEMETRY = ("PX", "TM", "VX", "IQ")
 STATUS_EVERY = 5  # ticks between MF;MO; reads (fault detection latency ~ 5 ticks)
-RECORD_EVERY_S = 0.25
+RECORD_EVERY_S = 0.2  # telemetry batches; + the recorder's flush interval = the most a crash can lose
+FLUSH_INTERVAL_S = 0.3
 PHASE_SETTLE_NS = 200_000_000  # after a planned phase move, before its errors count
 RESPONSE_LAG_LOOP_S = 0.016  # ~1/KP[3] of the position loop with the report's gains (62.5 /s)
 
@@ -204,6 +206,7 @@ class Runner:
         self._stop_lock = threading.Lock()
         self._pause = False
         self.fsm_over_range: str | None = None
+        self.fsm: FsmPump | None = None
         # telemetry buffers (flushed to the recorder every RECORD_EVERY_S)
         self._buf: dict[str, list] = {}
         self._last_record_ns = 0
@@ -258,6 +261,19 @@ class Runner:
             raise StartupError("refusing to start: " + "; ".join(problems))
         return warnings
 
+    def _make_fsm(self) -> "FsmPump | None":
+        if self.s.daq is None:
+            return None
+        tare = None
+        if self.cfg.fsm.tare is not None and Path(self.cfg.fsm.tare).exists():
+            from drivers.fsm import load_tare
+
+            tare = load_tare(self.cfg.fsm.tare)
+        safety = self.cfg.safety
+        return FsmPump(self.s.daq, calibration_file=self.cfg.fsm.calibration, tare=tare,
+                       block_s=self.cfg.fsm.block_s, virtual=getattr(self.clock, "virtual", False),
+                       force_range_n=safety.force_range_n, torque_range_nm=safety.torque_range_nm)
+
     # -------------------------------------------------------------- main
     def run(self) -> RunResult:
         from rig.recorder import RunManifest, RunRecorder, manifest_path_for
@@ -271,6 +287,7 @@ class Runner:
         t_run0 = clock.now_ns()
         try:
             warnings = self.startup_checks()
+            self.fsm = self._make_fsm()
             meta = {
                 "rig": self.cfg.model_dump(mode="json"),
                 "campaign": self.camp.model_dump(mode="json"),
@@ -284,7 +301,7 @@ class Runner:
                 "resumed_from_step": self.resumed_from,
                 **self.metadata,
             }
-            rec = RunRecorder(self.run_file, metadata=meta, clock=clock)
+            rec = RunRecorder(self.run_file, metadata=meta, clock=clock, flush_interval_s=FLUSH_INTERVAL_S)
             rec.add_proto_topic("/phase/raw", RAW_PHASE)
             manifest = RunManifest.create(self.run_file, campaign=self.camp.name,
                                           resumed_from=self.resumed_from)
@@ -348,8 +365,8 @@ class Runner:
         ref_f: float | None = None  # the reference as the drive can follow it
         u_cmd_deg_s = 0.0  # commanded speed difference crank1 - crank2 in effect, for the estimator
         prev_step: Step | None = None
-        if self.s.daq is not None:
-            self.s.daq.start()
+        if self.fsm is not None:
+            self.fsm.start()
         for step in self.steps:
             change = operator_change(prev_step, step)
             if change:
@@ -564,7 +581,12 @@ class Runner:
         rec.write_json("/events", self.clock.now_ns(), obj)
 
     def _poll_fsm(self, rec) -> None:
-        return None  # the force-sensor stream is added with the simulated DAQ
+        if self.fsm is None:
+            return
+        for b in self.fsm.poll():
+            rec.write_fsm(b.times_ns(), volts=b.volts, wrench=b.wrench)
+        if self.fsm.over_range and not self.fsm_over_range:
+            self.fsm_over_range = self.fsm.over_range
 
     # -------------------------------------------------------------- shutdown
     def _shutdown(self, rec, fault: bool, reason: str) -> tuple[list[str], bool | None]:
@@ -580,9 +602,9 @@ class Runner:
                     problems.append(f"{d.name}: MO still 1 after MO=0")
             except ElmoException:
                 motors_off = None  # cannot confirm over a lost line
-        if self.s.daq is not None:
+        if self.fsm is not None:
             try:
-                self.s.daq.stop()
+                self.fsm.stop()
             except Exception as exc:  # noqa: BLE001
                 problems.append(f"DAQ stop failed: {exc}")
         if rec is not None:

@@ -1,0 +1,65 @@
+"""``rig tare``: measure the loaded set-up at rest and save the tare (mean wrench and noise floor)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from rig.cli.common import EXIT_FAILED, console, fail, print_json
+
+
+def register(app: typer.Typer) -> None:
+    app.command("tare")(tare)
+
+
+def tare(
+    seconds: float = typer.Option(5.0, "--seconds", help="How long to average (the set-up must be at rest)."),
+    rig_file: Optional[Path] = typer.Option(None, "--rig", help="Rig YAML; default: the built-in simulated rig."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Tare file to write (default: fsm.tare of the rig file, "
+                                                            "else ./tare.yaml)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the tare as JSON."),
+) -> None:
+    """Measure the force sensor with the set-up at rest and save mean wrench + noise floor to a tare file,
+    which the reader then subtracts. The motors stay off."""
+    from drivers.fsm import DaqError, FsmReader, load_calibration, measure_tare, save_tare
+    from rig.cli.run_cmds import experiment_file
+    from rig.config import ConfigError, load_rig
+    from rig.runner.session import SessionError, open_session
+
+    if not 0.1 <= seconds <= 600:
+        fail(f"--seconds must be within 0.1..600, got {seconds}")
+    try:
+        rig = load_rig(rig_file or experiment_file("sim_rig.yaml"))
+    except ConfigError as exc:
+        fail("\n  ".join([f"{exc.source}: invalid"] + exc.problems))
+    target = out or rig.fsm.tare or Path("tare.yaml")
+    try:
+        session = open_session(rig)
+    except SessionError as exc:
+        fail(str(exc), EXIT_FAILED)
+    try:
+        if session.daq is None:
+            fail("this rig has no force sensor to tare (fsm.source is none or the simulator has no DAQ)", EXIT_FAILED)
+        for d in session.drives:
+            d.motor_off()
+        cal = load_calibration(rig.fsm.calibration)
+        reader = FsmReader(session.daq, cal)
+        session.daq.start()
+        try:
+            t = measure_tare(reader, seconds, calibration=cal)
+        finally:
+            session.daq.stop()
+        save_tare(t, target)
+    except DaqError as exc:
+        fail(str(exc), EXIT_FAILED)
+    finally:
+        session.close()
+    if as_json:
+        print_json({"file": str(target), **t.to_dict()})
+        return
+    console.print(f"tare over {t.n_samples} samples saved to {target}", highlight=False)
+    axes = ("fx", "fy", "fz", "mx", "my", "mz")
+    for ax, m, s in zip(axes, t.mean, t.std):
+        console.print(f"  {ax}: mean {m:+.4f}  noise {s:.4f}", highlight=False)

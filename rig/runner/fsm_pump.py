@@ -1,0 +1,89 @@
+"""The force-sensor stream of a run: DAQ blocks -> wrench (tared, range-checked) -> recorder.
+
+On the wall clock a thread reads the DAQ (its reads block on the hardware sample clock) and queues the
+converted blocks; the runner's loop drains the queue each tick. On a virtual clock there is no thread: the
+loop polls the simulated source for what the simulation has produced so far (``read_available``), so the
+run stays deterministic. Either way the runner sees the same ``poll()``.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from typing import Any
+
+import dataclasses
+
+from drivers.fsm import DaqError, FsmReader, Ranges, load_calibration
+
+
+class FsmPump:
+    def __init__(self, source: Any, *, calibration_file=None, tare=None, block_s: float = 0.05,
+                 virtual: bool = False, force_range_n: float | None = None,
+                 torque_range_nm: float | None = None) -> None:
+        self.source = source
+        cal = load_calibration(calibration_file)
+        if force_range_n is not None or torque_range_nm is not None:
+            r = cal.ranges
+            cal = dataclasses.replace(cal, ranges=Ranges(
+                force_n=force_range_n if force_range_n is not None else r.force_n,
+                moment_nm=torque_range_nm if torque_range_nm is not None else r.moment_nm,
+                voltage_min_v=r.voltage_min_v, voltage_max_v=r.voltage_max_v))
+        self.calibration = cal
+        self.over_range: str | None = None
+        self.reader = FsmReader(source, self.calibration, tare=tare, on_over_range=self._on_over_range)
+        self.block = max(1, int(round(source.rate_hz * block_s)))
+        self.virtual = virtual and hasattr(source, "read_available")
+        self._q: queue.Queue = queue.Queue()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        self.samples = 0
+
+    def _on_over_range(self, block, summary) -> None:
+        if self.over_range is None:
+            self.over_range = f"FSM over range: {summary.describe()}"
+
+    def start(self) -> None:
+        self.source.start()
+        if not self.virtual:
+            self._thread = threading.Thread(target=self._run, name="fsm", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                blk = self.source.read_block(self.block, timeout_s=1.0)
+                self._q.put(self.reader.convert(blk))
+        except BaseException as exc:  # noqa: BLE001 - handed to the runner's loop
+            if not self._stop.is_set():
+                self.error = exc
+
+    def poll(self) -> list:
+        """Converted blocks ready now. Raises the reader thread's error, if any."""
+        if self.error is not None:
+            err, self.error = self.error, None
+            raise err
+        out = []
+        if self.virtual:
+            blk = self.source.read_available()
+            if blk is not None and blk.n:
+                out.append(self.reader.convert(blk))
+        else:
+            while True:
+                try:
+                    out.append(self._q.get_nowait())
+                except queue.Empty:
+                    break
+        for b in out:
+            self.samples += b.n
+        return out
+
+    def stop(self) -> None:
+        self._stop.set()
+        try:
+            self.source.stop()
+        except DaqError:
+            pass
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
