@@ -201,6 +201,26 @@ class WireLink:
             return head
         return min(head, nxt_event)
 
+    def arrival_of(self, n: int, horizon_ns: int) -> int | None:
+        """When the ``n``-th byte not yet read reaches the host — simulating ahead as far as needed, but not
+        past ``horizon_ns``. None if fewer than ``n`` bytes will have arrived by then.
+
+        For a virtual clock: the host is blocked in a read, so nothing it does can come between now and
+        then, and simulating ahead in one go (all links, in true-time order) gives the same result as
+        waking up for every byte."""
+        runtime = getattr(self.drive, "runtime", None)
+        while True:
+            with self._lock:
+                if not self.connected:
+                    raise LinkDisconnected("simulated drive disconnected (cable pulled)")
+                if len(self._to_host) >= n:
+                    t = self._to_host[n - 1][0]
+                    return t if t <= horizon_ns else None
+            nxt = runtime.next_event_ns() if runtime is not None and hasattr(runtime, "next_event_ns") else None
+            if nxt is None or nxt > horizon_ns:
+                return None
+            runtime.run_events(nxt)
+
     def discard_ready(self, t_ns: int | None = None) -> int:
         """Flush what has reached the host's input buffer (bytes still on the wire stay)."""
         return len(self.pop_ready(t_ns))

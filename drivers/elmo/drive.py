@@ -224,7 +224,7 @@ class ElmoDrive:
     def _receive(self, f: "_InFlight") -> tuple[list[Reply], int, int]:
         parser, command_text, received = f.parser, f.command_text, f.received
         while not parser.done:
-            chunk = self._read_some(command_text, received)
+            chunk = self._read_some(command_text, received, parser.min_remaining())
             if chunk:
                 received += chunk
                 try:
@@ -249,10 +249,10 @@ class ElmoDrive:
         self.stats.bytes_read += len(received)
         return parser.replies, f.t_write_ns, t_done
 
-    def _read_some(self, command_text: str, received: bytearray) -> bytes:
+    def _read_some(self, command_text: str, received: bytearray, at_least: int = 1) -> bytes:
         try:
             n = self.port.in_waiting
-            return self.port.read(n if n > 0 else 1)
+            return self.port.read(max(n, at_least, 1))
         except (serial.SerialException, OSError) as exc:
             raise ElmoConnectionError(
                 self.name, f"read failed after {command_text!r} ({exc}); the drive or cable was lost"

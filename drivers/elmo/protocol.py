@@ -170,6 +170,20 @@ class ReplyParser:
     def done(self) -> bool:
         return self._i >= len(self.commands)
 
+    def min_remaining(self) -> int:
+        """A lower bound on the bytes still to come: the rest of the echo, and at least ``;`` per reply.
+        Reading this many never reads past the replies, and saves a read call per byte."""
+        if self.done:
+            return 0
+        n = 0
+        cmd = self.commands[self._i]
+        if self._stage == "echo":
+            n += len(cmd) - self._echo_pos
+        n += 1
+        for c in self.commands[self._i + 1:]:
+            n += (len(c) if self.echo else 0) + 1
+        return n
+
     def feed(self, data: bytes) -> None:
         for b in data:
             self._feed_byte(b)

@@ -58,6 +58,13 @@ class Serial(SerialBase):
         deadline = None if self._timeout is None else start + int(self._timeout * 1e9)
         out = bytearray()
         try:
+            if getattr(clock, "virtual", False):
+                if deadline is None:
+                    raise SerialException("read() without timeout on a virtual clock would wait forever")
+                # jump straight to when `size` bytes are there (or to the timeout)
+                t = self._link.arrival_of(size, deadline)
+                clock.sleep_until_ns(t if t is not None else deadline)
+                return self._link.pop_ready(clock.now_ns(), size)
             while len(out) < size:
                 out += self._link.pop_ready(clock.now_ns(), size - len(out))
                 if len(out) >= size:

@@ -179,3 +179,15 @@ def test_reply_split_round_trip(pairs, echo):
     received = b"".join(((c.encode() if echo else b"") + v.encode() + b";") for c, (_, v) in zip(cmds, pairs))
     replies = split_replies("".join(cmds), received, echo=echo)
     assert [r.value for r in replies] == [v for _, v in pairs]
+
+
+@given(st.lists(st.tuples(mnemonics, st.text(alphabet="0123456789-.", max_size=8)), min_size=1, max_size=5),
+       st.booleans(), st.integers(min_value=0, max_value=200))
+def test_min_remaining_never_exceeds_what_is_left(pairs, echo, cut):
+    cmds = [f"{mn.upper()};" for mn, _ in pairs]
+    received = b"".join(((c.encode() if echo else b"") + v.encode() + b";") for c, (_, v) in zip(cmds, pairs))
+    p = ReplyParser(cmds, echo=echo)
+    head = received[: min(cut, len(received))]
+    p.feed(head)
+    assert p.min_remaining() <= len(received) - len(head)
+    assert (p.min_remaining() == 0) == p.done

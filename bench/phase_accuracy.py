@@ -1,0 +1,103 @@
+"""Phase accuracy of the runner on the simulated rig with its realistic defaults (drive clocks 20 ppm apart,
+serial latency jitter, independent drive loop grids), measured against the simulator's ground truth.
+
+For 4 Hz and 7 Hz with phs = 7°: 25 s at constant speed; max and RMS |true phase − target| over the
+constant-speed part (after ramp, settling and the phase move), for `lock` and `timed_start` side by side.
+Then the online step 7° -> 9.5° at 4 Hz: time until the true phase stays within ±0.05°.
+Targets (DESIGN §4): lock max <= 0.05° at both frequencies; the 2.5° step settles within 0.5 s.
+
+    python bench/phase_accuracy.py [--seconds 25] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rig.campaign import expand
+from rig.cli.run_cmds import experiment_file
+from rig.config import load_rig, parse_campaign
+from rig.runner.runner import Runner
+from rig.runner.session import open_session
+
+
+def run_case(f_hz: float, strategy: str, steps: list[dict], seed: int = 0):
+    rig = load_rig(experiment_file("sim_rig.yaml"))
+    rig.safety.max_frequency_hz = max(rig.safety.max_frequency_hz, f_hz)
+    rig.sim.seed = seed
+    camp = parse_campaign({"name": "bench", "steps": steps, "ramp_hz_per_s": 8.0, "settle_s": 1.0,
+                           "phase_strategy": strategy})
+    session = open_session(rig)
+    rt = session.sim.runtime
+    truth: list[tuple[int, float]] = []
+
+    def hook(r):
+        if r.steps % 4 == 0:  # 1 kHz
+            truth.append((r.t_ns, math.degrees(r.plant.crank_angle_rad(0) - r.plant.crank_angle_rad(1))))
+
+    rt.add_step_hook(hook)
+    t0 = rt.t_ns
+    wall0 = time.perf_counter()
+    result = Runner(session, camp, expand(camp), Path(tempfile.mkdtemp()) / "bench.mcap").run()
+    wall = time.perf_counter() - wall0
+    session.close()
+    t = (np.array([x[0] for x in truth]) - t0) * 1e-9
+    ph = np.array([x[1] for x in truth])
+    step_starts = [(s.t_start_ns - t0) * 1e-9 for s in result.steps]
+    return result, t, ph, wall, step_starts
+
+
+def constant_speed(f_hz: float, strategy: str, seconds: float) -> dict:
+    steps = [{"f_hz": f_hz, "phs_deg": 7.0, "dwell_s": seconds + 2.0}]
+    result, t, ph, wall, _ = run_case(f_hz, strategy, steps)
+    ramp = f_hz / 8.0
+    t_start = ramp + 1.0 + 2.0  # ramp, settle, phase move and its settling
+    m = (t >= t_start) & (t <= t_start + seconds)
+    e = ph[m] - 7.0
+    return {"f_hz": f_hz, "strategy": strategy, "exit": result.exit_reason, "seconds": float(t[m][-1] - t[m][0]),
+            "max_deg": float(np.abs(e).max()), "rms_deg": float(np.sqrt(np.mean(e**2))),
+            "mean_deg": float(e.mean()), "telemetry_hz": result.telemetry_hz, "wall_s": wall}
+
+
+def phase_step(f_hz: float = 4.0) -> dict:
+    steps = [{"f_hz": f_hz, "phs_deg": 7.0, "dwell_s": 4.0}, {"f_hz": f_hz, "phs_deg": 9.5, "dwell_s": 3.0}]
+    result, t, ph, wall, starts = run_case(f_hz, "lock", steps)
+    t_s = starts[1]  # the phase target changes when step 1 starts
+    after = t >= t_s
+    err = np.abs(ph - 9.5)
+    outside = np.where(after & (err > 0.05))[0]
+    settle = float(t[outside[-1]] - t_s) if len(outside) else 0.0
+    end = after & (t <= t_s + 2.5)
+    return {"f_hz": f_hz, "step_deg": 2.5, "settle_s_to_0.05deg": settle,
+            "max_after_0.5s_deg": float(err[after & (t >= t_s + 0.5) & end].max()), "exit": result.exit_reason}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=25.0)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    rows = [constant_speed(f, s, args.seconds) for f in (4.0, 7.0) for s in ("lock", "timed_start")]
+    step = phase_step(4.0)
+    if args.json:
+        print(json.dumps({"constant_speed": rows, "phase_step": step}, indent=2))
+        return
+    print(f"# phase accuracy, {time.strftime('%Y-%m-%d')}, {platform.node()} {platform.machine()}, "
+          f"python {platform.python_version()}")
+    print(f"{'f':>4} {'strategy':12} {'max |err|':>10} {'rms':>8} {'mean':>8} {'over':>6} {'telemetry':>10} {'wall':>7}")
+    for r in rows:
+        print(f"{r['f_hz']:>4g} {r['strategy']:12} {r['max_deg']:>9.4f}° {r['rms_deg']:>7.4f}° {r['mean_deg']:>+7.4f}° "
+              f"{r['seconds']:>5.1f}s {r['telemetry_hz']:>7.0f} Hz {r['wall_s']:>6.1f}s   {r['exit']}")
+    print(f"online step 7° -> 9.5° at {step['f_hz']:g} Hz: within ±0.05° after {step['settle_s_to_0.05deg']:.3f} s; "
+          f"max |err| from 0.5 s on: {step['max_after_0.5s_deg']:.4f}°   ({step['exit']})")
+
+
+if __name__ == "__main__":
+    main()
