@@ -117,6 +117,7 @@ class SimSection(_Model):
 class RigConfig(_Model):
     backend: Literal["hardware", "sim"] = "sim"
     drives: list[DriveConfig]
+    gains_file: Optional[Path] = Field(None, description="gains written by `rig tune`; override drives[*].gains")
     fsm: FsmConfig = Field(default_factory=FsmConfig)
     model_params: Optional[Path] = None
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
@@ -251,7 +252,33 @@ def load_rig(path: Path | str) -> RigConfig:
     p = Path(path)
     cfg = parse_rig(_read_yaml(p), str(p))
     _resolve_paths(cfg, p.parent)
+    if cfg.gains_file is not None:
+        apply_gains_file(cfg, cfg.gains_file)
     return cfg
+
+
+def apply_gains_file(cfg: RigConfig, path: Path | str) -> None:
+    """Overlay the gains of a `rig tune` file (``drives: {NAME: {KP: {2: .., 3: ..}, KI: {2: ..}}}``)."""
+    p = Path(path)
+    data = _read_yaml(p)
+    drives = data.get("drives")
+    if not isinstance(drives, dict):
+        raise ConfigError(str(p), ["drives: expected a mapping of drive name to gains"])
+    names = {d.name: d for d in cfg.drives}
+    problems = []
+    for name, gains in drives.items():
+        if name not in names:
+            problems.append(f"drives.{name}: no drive of that name in the rig file (drives: {', '.join(names)})")
+            continue
+        try:
+            merged = names[name].gains.model_dump()
+            for key in ("KP", "KI", "FF", "GS"):
+                merged[key].update({int(k): v for k, v in (gains.get(key) or {}).items()})
+            names[name].gains = GainsConfig.model_validate(merged)
+        except (ValidationError, AttributeError, ValueError) as exc:
+            problems.append(f"drives.{name}: {exc}")
+    if problems:
+        raise ConfigError(str(p), problems)
 
 
 def load_campaign(path: Path | str, safety: SafetyConfig | None = None) -> CampaignConfig:

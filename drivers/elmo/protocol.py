@@ -21,6 +21,7 @@ _MNEMONIC_RE = re.compile(r"^[A-Za-z]{2}$")
 _INT_RE = re.compile(r"^[+-]?\d+$")
 _FLOAT_RE = re.compile(r"^[+-]?(\d+\.\d*|\.\d+|\d+)([eE][+-]?\d+)?$")
 
+MAX_VALUE_BYTES = 1 << 17  # a recorder upload (BH) of 16384 samples in hex fits
 INT32_MIN = -(2**31)
 INT32_MAX = 2**31 - 1
 
@@ -222,8 +223,8 @@ class ReplyParser:
         if b in (0x0D, 0x0A) and not self._value:
             return  # tolerate a stray CR/LF between replies
         self._value.append(b)
-        if len(self._value) > 4096:
-            raise ProtocolViolation("reply value longer than 4096 bytes without ';'")
+        if len(self._value) > MAX_VALUE_BYTES:
+            raise ProtocolViolation(f"reply value longer than {MAX_VALUE_BYTES} bytes without ';'")
 
     def _finish_value(self) -> None:
         raw = bytes(self._value)

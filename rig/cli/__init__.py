@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from rig.cli import drive_cmds, fsm_cmds, model_cmds, recorder_cmds, run_cmds, sim_cmds, tare_cmds
+from rig.cli import drive_cmds, fsm_cmds, model_cmds, recorder_cmds, run_cmds, sim_cmds, tare_cmds, tune_cmds
 
 app = typer.Typer(
     name="rig",
@@ -21,6 +21,7 @@ app = typer.Typer(
 run_cmds.register(app)
 recorder_cmds.register(app)
 tare_cmds.register(app)
+tune_cmds.register(app)
 drive_cmds.register(app)
 app.add_typer(sim_cmds.app, name="sim")
 app.add_typer(fsm_cmds.app, name="fsm")

@@ -113,3 +113,17 @@ def test_relative_paths_resolve_against_the_rig_file(tmp_path):
     )
     rig = load_rig(tmp_path / "rig.yaml")
     assert rig.fsm.tare == tmp_path / "tare.yaml"
+
+
+def test_gains_file_from_rig_tune_overrides_the_drive_gains(tmp_path):
+    (tmp_path / "gains.yaml").write_text("drives:\n  a: {KP: {2: 600.5, 3: 90}, KI: {2: 700}}\n")
+    (tmp_path / "rig.yaml").write_text(
+        "drives:\n  - {name: a, port: x}\n  - {name: b, port: y}\ngains_file: gains.yaml\n"
+    )
+    rig = load_rig(tmp_path / "rig.yaml")
+    assert rig.drives[0].gains.KP == {2: 600.5, 3: 90.0} and rig.drives[0].gains.KI == {2: 700.0}
+    assert rig.drives[0].gains.FF == {1: 10.0, 2: 1.0}  # untouched
+    assert rig.drives[1].gains.KP == {2: 150.0, 3: 500.0}
+    (tmp_path / "gains.yaml").write_text("drives:\n  zz: {KP: {2: 1}}\n")
+    with pytest.raises(ConfigError, match="drives.zz: no drive of that name"):
+        load_rig(tmp_path / "rig.yaml")

@@ -1,0 +1,1 @@
+"""Automated tuning of the drives' cascaded PIP loops (App. 7.1), bounded."""
