@@ -5,15 +5,23 @@ in-process (``elmosim://`` URLs, any clock, usually virtual) or on ptys (wall cl
     drive = ElmoDrive(rig.urls[0], baudrate=rig.config.baud)
 
     rig = SimulatedRig.on_ptys(SimRigConfig())             # wall clock; rig.ports are /dev/pts/N paths
+
+    # the whole rig: coupled plant (rig.model), effects, simulated DAQ, ground truth
+    cfg = SimRigConfig(plant="coupled", effects=["coulomb_friction:torque_nm=0.05"], truth_path="truth.npz")
+    rig = SimulatedRig.in_process(cfg)
+    daq = rig.daq_source(rate_hz=5000)                     # a drivers.fsm DaqSource
 """
 
 from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 from drivers.clock import Clock, RealClock, VirtualClock
 from sim_backends import registry
+from sim_backends.daq_sim import DaqSimConfig, DaqSocketServer, SimDaqSource
+from sim_backends.effects import Effect, EffectError, EffectSet, make_effect, parse_effect
 from sim_backends.plant import Plant, RigidPlant
 from sim_backends.pty_server import PtyDriveServer
 from sim_backends.runtime import SimRuntime
@@ -33,6 +41,33 @@ class SimRigConfig:
     drives: list[WhistleConfig] | None = None
     """Per-drive settings; default: ``drive1..N`` with default WhistleConfig."""
     seed: int = 0
+    plant: str = "rigid"
+    """``"rigid"`` (independent axes, no forces) or ``"coupled"`` (rig.model: two cranks + wing, reaction wrench,
+    DAQ and truth available)."""
+    model_params: Any = None
+    """``rig.model.ModelParams`` of the nominal model (coupled plant); None = the defaults."""
+    mounting: str | None = None
+    """``"wing_up"`` / ``"upside_down"``; None = the model parameters' mounting."""
+    effects: list[Any] = field(default_factory=list)
+    """Effects in force: :class:`~sim_backends.effects.Effect` objects, ``"NAME:param=value,..."`` strings or
+    ``{"name": ..., "params": {...}}`` dicts."""
+    daq: DaqSimConfig = field(default_factory=DaqSimConfig)
+    truth_path: str | None = None
+    """Write the ground-truth ``.npz`` here (coupled plant only)."""
+    truth_decimate: int = 4
+
+    def effect_set(self) -> EffectSet:
+        out: list[Effect] = []
+        for e in self.effects:
+            if isinstance(e, Effect):
+                out.append(e)
+            elif isinstance(e, str):
+                out.append(parse_effect(e))
+            elif isinstance(e, dict):
+                out.append(make_effect(e.get("name", ""), e.get("params") or {}))
+            else:
+                out.append(make_effect(getattr(e, "name"), dict(getattr(e, "params", {}) or {})))
+        return EffectSet(out)
 
     def drive_configs(self) -> list[WhistleConfig]:
         if not 1 <= self.n_drives <= MAX_DRIVES:
@@ -50,9 +85,32 @@ class SimulatedRig:
     def __init__(self, config: SimRigConfig, clock: Clock, plant: Plant | None = None) -> None:
         self.config = config
         self.clock = clock
-        cfgs = config.drive_configs()
+        if config.plant not in ("rigid", "coupled"):
+            raise ValueError(f"SimRigConfig.plant must be 'rigid' or 'coupled', got {config.plant!r}")
+        self.effects = config.effect_set()
+        cfgs = self.effects.drive_configs(config.drive_configs())
+        if plant is None and config.plant == "coupled":
+            from rig.model import RigModel
+            from sim_backends.coupled import CoupledPlant
+
+            if len(cfgs) != 2:
+                raise ValueError(f"the coupled plant has two cranks; n_drives must be 2, got {len(cfgs)}")
+            plant = CoupledPlant(RigModel(config.model_params), mounting=config.mounting, effects=self.effects)
+        elif plant is None:
+            needs = [e.name for e in self.effects.all if e.kind in ("plant", "model", "encoder")]
+            if needs:
+                raise EffectError(f"effects {', '.join(needs)} act on the coupled plant; use "
+                                  "SimRigConfig(plant='coupled')")
         self.plant = plant or RigidPlant(n_axes=len(cfgs))
         self.runtime = SimRuntime(self.plant, cfgs, clock, seed=config.seed)
+        self.truth = None
+        if config.truth_path:
+            from sim_backends.truth import TruthRecorder
+
+            self.truth = TruthRecorder(self.runtime, self.plant, config.truth_path, effects=self.effects,
+                                       decimate=config.truth_decimate)
+        self.daq_sources: list[SimDaqSource] = []
+        self.daq_server: DaqSocketServer | None = None
         self.links: list[WireLink] = []
         for i, drive in enumerate(self.runtime.drives):
             wcfg = replace(config.wire, baud=config.baud, seed=(config.seed * 1000 + i))
@@ -77,12 +135,17 @@ class SimulatedRig:
 
     @classmethod
     def on_ptys(cls, config: SimRigConfig | None = None, plant: Plant | None = None,
-                tick_s: float = 0.001) -> "SimulatedRig":
-        """One pty per drive on the wall clock, and a ticker that keeps the plant at real time."""
+                tick_s: float = 0.001, serve_daq: bool = True, daq_port: int = 0) -> "SimulatedRig":
+        """One pty per drive on the wall clock, and a ticker that keeps the plant at real time; with the coupled
+        plant also the DAQ on a loopback socket (``rig.daq_address``, ``host:port``)."""
         config = config or SimRigConfig()
         rig = cls(config, RealClock(), plant)
         for link in rig.links:
             rig.servers.append(PtyDriveServer(link).start())
+        if serve_daq and hasattr(rig.plant, "open_history"):
+            block = max(1, int(round(config.daq.rate_hz * 0.01)))  # 10 ms frames
+            rig.daq_server = DaqSocketServer(lambda: SimDaqSource(rig.runtime, rig.plant, config.daq, rig.effects),
+                                             port=daq_port, block_size=block).start()
         rig._ticker = threading.Thread(target=rig._tick, args=(tick_s,), name="sim-ticker", daemon=True)
         rig._ticker.start()
         return rig
@@ -91,6 +154,24 @@ class SimulatedRig:
     def ports(self) -> list[str]:
         """What a client opens: pty paths in pty mode, ``elmosim://`` URLs in-process."""
         return [s.path for s in self.servers] if self.servers else list(self.urls)
+
+    @property
+    def daq_address(self) -> str | None:
+        """``host:port`` of the DAQ socket (pty mode with the coupled plant), else None."""
+        return self.daq_server.address if self.daq_server is not None else None
+
+    def daq_source(self, rate_hz: float | None = None, block_size: int | None = None,
+                   **changes: Any) -> SimDaqSource:
+        """A simulated DAQ source (``drivers.fsm`` DaqSource) on this rig's plant; ``rate_hz`` overrides the
+        rig's ``daq.rate_hz``; other ``DaqSimConfig`` fields may be changed by keyword."""
+        cfg = self.config.daq
+        if rate_hz is not None:
+            changes["rate_hz"] = float(rate_hz)
+        if changes:
+            cfg = replace(cfg, **changes)
+        src = SimDaqSource(self.runtime, self.plant, cfg, self.effects, block_size=block_size)
+        self.daq_sources.append(src)
+        return src
 
     def _tick(self, tick_s: float) -> None:
         while not self._stop.wait(tick_s):
@@ -104,8 +185,17 @@ class SimulatedRig:
         self._stop.set()
         if self._ticker is not None:
             self._ticker.join(timeout=2.0)
+        if self.daq_server is not None:
+            self.daq_server.stop()
+        for src in self.daq_sources:
+            try:
+                src.close()
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass
         for s in self.servers:
             s.stop()
+        if self.truth is not None:
+            self.truth.close()
         for url in self.urls:
             registry.unregister(url)
 

@@ -62,7 +62,7 @@ def test_ports_finds_the_drives(served):
 
 
 def test_sigterm_stops_the_server_cleanly():
-    proc = subprocess.Popen([sys.executable, "-m", "rig", "sim", "serve", "--drives", "1"],
+    proc = subprocess.Popen([sys.executable, "-m", "rig", "sim", "serve", "--drives", "1", "--rigid"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     json.loads(proc.stdout.readline())
     proc.send_signal(signal.SIGTERM)

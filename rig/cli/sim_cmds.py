@@ -7,6 +7,8 @@ import signal
 import sys
 import threading
 
+from typing import List, Optional
+
 import typer
 
 from rig.cli.common import fail
@@ -22,10 +24,18 @@ def serve(
     jitter_us: float = typer.Option(0.0, "--jitter-us", help="Mean random extra latency of each answer."),
     error_order: str = typer.Option("qsemi", "--error-order", help="Error reply byte order: qsemi (<err>?;) or semiq (<err>;?)."),
     seed: int = typer.Option(0, "--seed", help="Random seed of the simulator."),
+    effect: Optional[List[str]] = typer.Option(None, "--effect", help="NAME:param=value,... (repeatable; see 'rig sim effects')."),
+    truth: Optional[str] = typer.Option(None, "--truth", help="Write the ground truth to this .npz."),
+    daq_rate_hz: float = typer.Option(5000.0, "--daq-rate", help="Simulated DAQ rate per channel (1..41667 S/s)."),
+    daq_port: int = typer.Option(0, "--daq-port", help="TCP port of the DAQ socket on 127.0.0.1 (0: any free)."),
+    rigid: bool = typer.Option(False, "--rigid", help="Independent rigid axes instead of the coupled rig (no DAQ)."),
 ) -> None:
-    """Serve simulated Whistle drives on ptys (wall clock). Prints the ports as JSON on the first line,
-    then runs until Ctrl-C or SIGTERM."""
+    """Serve the simulated rig on the wall clock: one pty per drive and (coupled plant) the DAQ on a loopback
+    socket. Prints JSON on the first line ({"drives": [...], "daq": "127.0.0.1:PORT"}), then runs until Ctrl-C
+    or SIGTERM."""
     import sim_backends  # noqa: F401  (registers the URL scheme)
+    from sim_backends.daq_sim import DaqSimConfig
+    from sim_backends.effects import EffectError, parse_effect
     from sim_backends.simrig import MAX_DRIVES, SimRigConfig, SimulatedRig
     from sim_backends.whistle.config import WhistleConfig
     from sim_backends.wire import WireConfig
@@ -40,8 +50,23 @@ def serve(
         wire = WireConfig(baud=baud, latency_us=latency_us, jitter_us=jitter_us).validate()
     except ValueError as exc:
         fail(str(exc))
+    try:
+        effects = [parse_effect(e) for e in (effect or [])]
+        daq = DaqSimConfig(rate_hz=daq_rate_hz, seed=seed).validate()
+    except (EffectError, ValueError) as exc:
+        fail(str(exc))
+    if not 0 <= daq_port < 65536:
+        fail(f"--daq-port must be within 0..65535, got {daq_port}")
+    coupled = not rigid
+    if coupled and drives != 2:
+        fail(f"the coupled rig has two cranks: --drives must be 2 (or use --rigid), got {drives}")
     cfgs = [WhistleConfig(name=f"drive{i + 1}", error_order=error_order) for i in range(drives)]
-    rig = SimulatedRig.on_ptys(SimRigConfig(n_drives=drives, baud=baud, wire=wire, drives=cfgs, seed=seed))
+    try:
+        rig = SimulatedRig.on_ptys(SimRigConfig(n_drives=drives, baud=baud, wire=wire, drives=cfgs, seed=seed,
+                                                plant="coupled" if coupled else "rigid", effects=effects, daq=daq,
+                                                truth_path=truth), daq_port=daq_port)
+    except (EffectError, ValueError, OSError) as exc:
+        fail(f"cannot start the simulated rig: {exc}")
     stop = threading.Event()
 
     def _on_signal(signum, frame):  # noqa: ARG001
@@ -53,6 +78,8 @@ def serve(
         "drives": [
             {"name": c.name, "port": p, "baud": baud} for c, p in zip(cfgs, rig.ports)
         ],
+        "daq": rig.daq_address,
+        "truth": truth,
     }
     sys.stdout.write(json.dumps(info) + "\n")
     sys.stdout.flush()
@@ -64,3 +91,19 @@ def serve(
     finally:
         rig.close()
     sys.stderr.write("simulated rig stopped\n")
+
+
+@app.command("effects")
+def effects_cmd(as_json: bool = typer.Option(False, "--json", help="Print the catalogue as JSON.")) -> None:
+    """List the simulator's injectable effects: parameters (unit, default, range) and where each shows."""
+    from sim_backends.effects import catalogue
+
+    cat = catalogue()
+    if as_json:
+        sys.stdout.write(json.dumps(cat, indent=2) + "\n")
+        return
+    for e in cat:
+        sys.stdout.write(f"{e['name']}  [{e['kind']}]  shows in: {e['shows_in']}\n")
+        for p in e["params"]:
+            sys.stdout.write(f"    {p['name']:<22} {p['default']:>10g} {p['unit']:<12} "
+                             f"({p['min']:g}..{p['max']:g})  {p['doc']}\n")

@@ -96,16 +96,23 @@ def _open_hardware(cfg: RigConfig) -> RigSession:
 
 
 def _open_sim(cfg: RigConfig, sim_effects: list[str], sim_truth: str | None) -> RigSession:
+    """The in-process simulated rig: coupled plant (the nominal model + effects), two simulated drives, the
+    simulated DAQ (``fsm.source: sim``) and, if asked, the ground-truth side file."""
     import sim_backends  # noqa: F401  (registers elmosim://)
+    from sim_backends.daq_sim import DaqSimConfig, realistic_offsets_v
+    from sim_backends.effects import CoulombFriction, EffectError, make_effect, parse_effect
     from sim_backends.simrig import SimRigConfig, SimulatedRig
     from sim_backends.whistle.config import WhistleConfig
     from sim_backends.wire import WireConfig
 
     s = cfg.sim
-    if sim_effects:
-        raise SessionError(
-            f"simulator effects ({', '.join(sim_effects)}) are not available yet in this version of the simulator"
-        )
+    try:
+        effects = [make_effect(e.name, dict(e.params)) for e in s.effects]
+        effects += [parse_effect(text) for text in sim_effects]
+    except EffectError as exc:
+        raise SessionError(f"simulator effect: {exc}") from None
+    if s.realistic and not any(e.name == "coulomb_friction" for e in effects):
+        effects.insert(0, CoulombFriction(torque_nm=0.02))  # small dry friction in each gearbox
     baud = cfg.drives[0].baud
     if any(d.baud != baud for d in cfg.drives):
         raise SessionError("the simulated rig runs both drives at one baud rate; set the same drives[*].baud")
@@ -118,13 +125,34 @@ def _open_sim(cfg: RigConfig, sim_effects: list[str], sim_truth: str | None) -> 
     wire = WireConfig(baud=baud, latency_us=s.latency_us if s.realistic else 0.0,
                       jitter_us=s.jitter_us if s.realistic else 0.0)
     clock: Clock = VirtualClock() if s.clock == "virtual" else RealClock()
-    scfg = SimRigConfig(n_drives=2, baud=baud, wire=wire, drives=wcfgs, seed=s.seed)
-    sim = SimulatedRig.in_process(scfg, clock=clock)
-    drives = _open_drives(cfg, sim.urls, clock)
+    params = None
+    if cfg.model_params is not None:
+        from rig.model import ModelParamsError, load_params
+
+        try:
+            params = load_params(cfg.model_params)
+        except (ModelParamsError, OSError) as exc:
+            raise SessionError(f"model_params: {exc}") from None
+    daq_cfg = DaqSimConfig(rate_hz=cfg.fsm.rate_hz, seed=s.seed,
+                           noise_v=0.0005 if s.realistic else 0.0,
+                           offsets_v=realistic_offsets_v(s.seed) if s.realistic else None)
+    truth = sim_truth or (str(s.truth) if s.truth else None)
+    scfg = SimRigConfig(n_drives=2, baud=baud, wire=wire, drives=wcfgs, seed=s.seed, plant="coupled",
+                        model_params=params, effects=effects, daq=daq_cfg, truth_path=truth)
+    try:
+        sim = SimulatedRig.in_process(scfg, clock=clock)
+    except (EffectError, ValueError) as exc:
+        raise SessionError(f"cannot build the simulated rig: {exc}") from None
+    try:
+        drives = _open_drives(cfg, sim.urls, clock)
+    except SessionError:
+        sim.close()
+        raise
     notes = []
     daq = None
-    if cfg.fsm.source in ("sim",) and hasattr(sim, "daq_source"):
+    if cfg.fsm.source == "sim":
         daq = sim.daq_source(rate_hz=cfg.fsm.rate_hz)
     elif cfg.fsm.source != "none":
-        notes.append("the simulated rig has no force sensor yet; recording drives and phase only")
+        notes.append(f"fsm.source {cfg.fsm.source!r} with backend 'sim': use 'sim' for the simulated force sensor; "
+                     "recording drives and phase only")
     return RigSession(cfg, clock, drives, daq=daq, sim=sim, notes=notes)

@@ -21,16 +21,18 @@ REF_M_EQ_A_S2_PER_RAD = 0.0026
 REF_COUNTS_PER_REV = 36000
 REF_M_EQ_A_PER_COUNT_S2 = REF_M_EQ_A_S2_PER_RAD * 2.0 * math.pi / REF_COUNTS_PER_REV  # 4.538e-7
 
+# Calibrated so that the report's gains meet the report's measured result on the coupled two-crank + wing
+# model: servo error within +-0.1 deg (10 counts) at a constant 4 Hz (docs/drive_gain_units.md).
 # Speed-loop proportional gain: amperes per (count/s) of speed error, per unit of KP[2].
-# KP[2]=150 -> 8.55e-5 A/(count/s) -> speed-loop crossover KP2*u/m_eq = 188 rad/s = 30 Hz on the reference rig.
-KP2_A_PER_COUNT_S = 5.7e-7
+# KP[2]=150 -> 3.42e-4 A/(count/s) -> speed-loop crossover KP2*u/m_eq = 754 rad/s = 120 Hz on the reference rig.
+KP2_A_PER_COUNT_S = 2.28e-6
 # Speed-loop integral corner (series PI): rad/s per unit of KI[2].
-# KI[2]=100 -> 55 rad/s = 0.29 x crossover -> 15 % overshoot of the speed step response (App. 7.1's rule).
-KI2_RAD_S = 0.55
+# KI[2]=100 -> 177 rad/s -> 15 % overshoot of the speed step response (App. 7.1's rule), counting the loop's
+# one-sample delay (continuous theory alone would say 0.29 x crossover = 220 rad/s).
+KI2_RAD_S = 1.77
 # Position-loop proportional gain: (count/s) of speed command per count of position error (1/s), per unit of KP[3].
-# KP[3]=500 -> 62.5 rad/s = 9.9 Hz: the top of App. 7.1's 0-10 Hz, just below the 70 rad/s where the
-# step response starts to overshoot.
-KP3_PER_S = 0.125
+# KP[3]=500 -> 187.5 /s (30 Hz), below the ~290 /s where the trapezoid response starts to overshoot.
+KP3_PER_S = 0.375
 # Acceleration feed-forward: amperes per (count/s^2), per unit of FF[1]. FF[1]=10 = the reference rig's m_eq.
 FF1_A_PER_COUNT_S2 = REF_M_EQ_A_PER_COUNT_S2 / 10.0
 # Speed feed-forward FF[2] is a plain ratio: 1 = the profile speed is fed forward in full.

@@ -28,8 +28,10 @@ CAMPAIGN = {
 }
 
 
-def make(tmp_path: Path, campaign: dict | None = None, **safety):
+def make(tmp_path: Path, campaign: dict | None = None, fsm: bool = True, **safety):
     rig = load_rig(experiment_file("sim_rig.yaml"))
+    if not fsm:
+        rig.fsm.source = "none"
     for k, v in safety.items():
         setattr(rig.safety, k, v)
     camp = parse_campaign(campaign or CAMPAIGN)
@@ -134,13 +136,26 @@ def test_drive_fault_stops_both(tmp_path, which):
 
 def test_position_error_fault(tmp_path):
     # ER[3] = 500 counts (5°) trips before the phase interlock (opened wide here) would
-    runner, session = make(tmp_path, max_position_error_counts=500, max_phase_error_deg=45.0)
-    # a blocked crank: a huge load torque on crank 1 makes the position error exceed ER[3]
-    at_time(session, 1.2, lambda: session.sim.plant.load_torque_nm.__setitem__(0, -50.0))
+    # ER[3] = 100 counts (1°) trips before the phase interlock (opened wide here) would; no force sensor here,
+    # whose over-range interlock would otherwise be first to see the jam (test_fsm_over_range below)
+    runner, session = make(tmp_path, fsm=False, max_position_error_counts=100, max_phase_error_deg=45.0)
+    # a sudden load torque on crank 1 (a jam): the position error exceeds ER[3] before the loop recovers
+    at_time(session, 1.2, lambda: session.sim.plant.load_torque_nm.__setitem__(0, -2.5))
     result = runner.run()
     session.close()
     assert result.exit_reason.startswith("drive fault on drive1") and "position_error" in result.exit_reason
     assert_safe_end(session, result)
+
+
+def test_fsm_over_range(tmp_path):
+    runner, session = make(tmp_path)
+    at_time(session, 1.2, lambda: session.sim.plant.load_torque_nm.__setitem__(0, -4.0))
+    result = runner.run()
+    session.close()
+    assert result.exit_reason.startswith("FSM over range: ")
+    assert_safe_end(session, result)
+    topics = assert_valid_recording(result)
+    assert "/fsm/wrench" in topics and len(topics["/fsm/wrench"]["t_ns"]) > 1000
 
 
 def test_serial_loss_names_the_drive_and_turns_the_other_off(tmp_path):

@@ -63,7 +63,11 @@ def test_jog_reaches_jv_and_px_advances_at_that_rate(um):
     px0 = q(d, rt, "PX")
     run(rt, 0.5)
     assert q(d, rt, "PX") - px0 == pytest.approx(126000, abs=3)
-    assert plant.crank_velocity_rad_s(0) * COUNTS_PER_RAD == pytest.approx(252000, rel=1e-3)
+    # the true crank speed over 20 ms (sample to sample it jitters with the speed loop's quantised feedback)
+    v = []
+    rt.add_step_hook(lambda r: v.append(plant.crank_velocity_rad_s(0) * COUNTS_PER_RAD))
+    run(rt, 0.02)
+    assert sum(v) / len(v) == pytest.approx(252000, rel=1e-3)
 
 
 def test_bg_during_a_jog_applies_the_new_jv():
@@ -266,18 +270,26 @@ def test_speed_step_overshoot_matches_the_pi_loop_theory():
     """App. 7.1's tuning rule: KI[2] set for ~15 % overshoot of a speed step in UM=2."""
     rt, plant = make()
     d = rt.drives[0]
-    ok(d, rt, "UM=2;MO=1;AC=2000000000;DC=2000000000;JV=50000;BG;")
+    # a step small enough for the loop to stay linear (peak current KP2·u·step = 3.4 A < PL[1])
+    ok(d, rt, "UM=2;MO=1;AC=2000000000;DC=2000000000;JV=10000;BG;")
     speeds = []
     rt.add_step_hook(lambda r: speeds.append(plant.crank_velocity_rad_s(0) * COUNTS_PER_RAD))
     run(rt, 0.3)
-    sim_overshoot = max(speeds) / 50000 - 1
+    sim_overshoot = max(speeds) / 10000 - 1
     m_eq = J / KT * 2 * math.pi / 36000  # A per count/s^2
     wv = 150 * scaling.KP2_A_PER_COUNT_S / m_eq
     wi = 100 * scaling.KI2_RAD_S
-    _, y = signal.step(([wv, wv * wi], [1, wv, wv * wi]), T=np.linspace(0, 0.3, 30001))
+    # the PI loop on the inertia with the loop's one-sample delay (speed from a one-sample difference, held
+    # for a sample), as a first-order Pade term: L = wv (s + wi) / s^2 * (1 - sT/2) / (1 + sT/2)
+    T = 1 / 4000
+    num = np.polymul([wv, wv * wi], [-T / 2, 1])
+    den = np.polyadd(np.polymul([1, 0, 0], [T / 2, 1]), num)
+    _, y = signal.step((num, den), T=np.linspace(0, 0.3, 30001))
     assert sim_overshoot == pytest.approx(y.max() - 1, abs=0.02)
     assert 0.10 <= sim_overshoot <= 0.20
-    assert 2 * math.pi * 10 <= wv <= 2 * math.pi * 30 * 1.01  # App. 7.1: KVP acts in 10..30 Hz
+    # the crossover the units are calibrated to (docs/drive_gain_units.md): 120 Hz, which the report's
+    # measured +-0.1 deg at 4 Hz on the coupled rig needs (App. 7.1's "typically 10..30 Hz" cannot meet it)
+    assert 2 * math.pi * 110 <= wv <= 2 * math.pi * 130
 
 
 # ------------------------------------------------------------------------------- drive clocks

@@ -1,0 +1,322 @@
+"""The simulated DAQ: six load-cell voltages from the coupled plant's true wrench, block-wise with sample-clock
+time stamps, in-process (:class:`SimDaqSource`, a ``drivers.fsm`` DaqSource) or over a loopback TCP socket
+(:class:`DaqSocketServer`, read by ``drivers.fsm.SocketDaqSource``).
+
+Per sample ``j`` at host time ``t_j = t0 + j / rate`` (the simulation's clock is the host clock)::
+
+    W(t_j - delay)            true wrench, linearly interpolated between plant steps (4 kHz), + setup weight
+    V = S A^-1 W              the calibration's origin_to_volts (inverse of eq. 141)
+    V = sensor effects(V)     gain errors, offsets, drift (sim_backends.effects)
+    V += offsets + noise      per-channel amplifier offsets, white noise (rms noise_v)
+
+``read_block(n)`` waits (on the shared clock: a virtual clock just jumps) until the block's last sample has been
+acquired and the plant has been integrated past it, so in virtual-clock mode reading the DAQ advances the
+simulation. ``available()`` / ``read_available()`` give what is ready now without waiting.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from drivers.fsm.daq import DaqBlock, DaqError, DaqOverrun, DaqSourceBase, DaqTimeout, block_t0_ns
+from drivers.fsm.daq_socket import BlockRechunker, encode_block
+
+MAX_RATE_HZ = 41667.0
+
+
+@dataclass
+class DaqSimConfig:
+    """Settings of the simulated DAQ and load-cell amplifiers (the simulator's own)."""
+
+    rate_hz: float = 5000.0
+    """Per-channel sample rate, 1..41667 S/s (PCI-6221: 250 kS/s aggregate over six channels)."""
+    noise_v: float = 0.0
+    """White noise rms per channel [V] (a load-cell amplifier: ~0.5 mV)."""
+    offsets_v: tuple[float, ...] | None = None
+    """Per-channel amplifier offsets [V] (6); None = zero."""
+    setup_mass_kg: float = 0.35
+    """Static mass of the set-up on the sensor (frame, motors, gearboxes) -- the tare removes its weight."""
+    setup_com_m: tuple[float, float, float] = (0.0, 0.0, 0.05)
+    """Its centre of mass in the FSM frame [m]."""
+    seed: int = 0
+    calibration: object | None = None
+    """A ``drivers.fsm.Calibration``; None = ``default_calibration()``."""
+
+    def validate(self) -> "DaqSimConfig":
+        if not 1.0 <= float(self.rate_hz) <= MAX_RATE_HZ:
+            raise ValueError(f"DAQ rate_hz must be within 1..{MAX_RATE_HZ:g} S/s, got {self.rate_hz}")
+        if not 0.0 <= float(self.noise_v) <= 1.0:
+            raise ValueError(f"DAQ noise_v must be within 0..1 V rms, got {self.noise_v}")
+        if self.offsets_v is not None and len(self.offsets_v) != 6:
+            raise ValueError(f"DAQ offsets_v must have 6 entries (one per load cell), got {len(self.offsets_v)}")
+        if not 0.0 <= float(self.setup_mass_kg) <= 5.0:
+            raise ValueError(f"DAQ setup_mass_kg must be within 0..5 kg, got {self.setup_mass_kg}")
+        if len(self.setup_com_m) != 3:
+            raise ValueError("DAQ setup_com_m must be (x, y, z) in m")
+        return self
+
+
+def realistic_offsets_v(seed: int, sigma_v: float = 0.01) -> tuple[float, ...]:
+    """Six amplifier offsets drawn from the seed (rms ``sigma_v``)."""
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xDA0])
+    return tuple(float(x) for x in rng.normal(0.0, sigma_v, 6))
+
+
+class SimDaqSource(DaqSourceBase):
+    """In-process DAQ source over a simulated rig's coupled plant (see the module docstring).
+
+    ``runtime``: the :class:`~sim_backends.runtime.SimRuntime`; ``plant``: its
+    :class:`~sim_backends.coupled.CoupledPlant`; ``effects``: the rig's :class:`EffectSet`.
+    """
+
+    n_channels = 6
+
+    def __init__(self, runtime, plant, config: DaqSimConfig | None = None, effects=None,
+                 block_size: int | None = None) -> None:
+        super().__init__()
+        from drivers.fsm import default_calibration
+        from sim_backends.effects import EffectSet
+
+        if not hasattr(plant, "open_history"):
+            raise DaqError("the simulated DAQ needs the coupled plant (SimRigConfig(plant='coupled')); "
+                           "the rigid plant has no forces")
+        self.config = (config or DaqSimConfig()).validate()
+        self.rt = runtime
+        self.plant = plant
+        self.clock = runtime.clock
+        self.rate_hz = float(self.config.rate_hz)
+        self.block_size = int(block_size) if block_size else max(1, int(round(self.rate_hz * 0.05)))
+        self.effects = effects if effects is not None else EffectSet()
+        cal = self.config.calibration or default_calibration()
+        self.calibration = cal
+        self._to_volts = np.asarray(cal.origin_to_volts, dtype=float)
+        self._delay_ns = self.effects.delay_s * 1e9
+        self._offsets = np.asarray(self.config.offsets_v or (0.0,) * 6, dtype=float)[:, None]
+        g = plant.model.g_vec
+        m = float(self.config.setup_mass_kg)
+        F = np.array([m * g[0], m * g[1], m * g[2]])
+        r = np.asarray(self.config.setup_com_m, dtype=float)
+        self.setup_wrench = np.concatenate([F, np.cross(r, F)])
+        self._reader = None
+        self.samples_lost = 0
+
+    # ------------------------------------------------------------------ life cycle
+    def _start(self) -> None:
+        with self.rt.lock:
+            self.rt.run_events(self.clock.now_ns())
+            self.rt.advance_to(self.clock.now_ns())
+            self._reader = self.plant.open_history()
+            self._k0 = self._reader.pos  # step index of the first row
+            self._t_k0 = int(self.rt.t_ns)  # its time
+            self.t0_ns = self._t_k0
+        self._period = float(self.rt.period_ns)
+        self._dt_sample_ns = 1e9 / self.rate_hz
+        self._rng = np.random.default_rng([int(self.config.seed) & 0xFFFFFFFF, 0x5DA0])
+        self._next = 0  # next sample index to generate
+        self._tw = np.zeros(0)  # row times (ns since t0) of the buffered wrench rows
+        self._W = np.zeros((0, 6))
+        self._chunks = BlockRechunker()
+        self._last_end = 0
+        self._pending_lost = 0
+
+    def _stop(self) -> None:
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None
+
+    # ------------------------------------------------------------------ generation
+    def _pull(self) -> None:
+        """Turn new plant rows into samples (all samples whose physics time is covered by the rows)."""
+        first, rows = self._reader.take()
+        if self._reader.lost:
+            self._pending_lost += self._reader.lost
+            self._reader.lost = 0
+        if rows.shape[0]:
+            tw = (first - self._k0 + np.arange(rows.shape[0])) * self._period
+            W = self.plant.wrench_of(rows[:, 0:2], rows[:, 2:4], rows[:, 4:6])
+            self._tw = np.concatenate([self._tw, tw])
+            self._W = np.concatenate([self._W, W])
+        if not self._tw.size:
+            return
+        t_cover = self._tw[-1]
+        # samples j with j*dts - delay <= t_cover
+        j_end = int(math.floor((t_cover + self._delay_ns) / self._dt_sample_ns + 1e-9)) + 1
+        if j_end <= self._next:
+            return
+        j = np.arange(self._next, j_end)
+        t_rel = j * self._dt_sample_ns
+        s = t_rel - self._delay_ns
+        W = np.empty((j.size, 6))
+        for c in range(6):
+            W[:, c] = np.interp(s, self._tw, self._W[:, c])
+        W += self.setup_wrench
+        V = self._to_volts @ W.T
+        t_s = t_rel * 1e-9
+        for e in self.effects.sensor:
+            V = e.apply_volts(V, t_s)
+        V = V + self._offsets
+        if self.config.noise_v > 0:
+            V = V + self.config.noise_v * self._rng.standard_normal((j.size, 6)).T
+        self._chunks.push(DaqBlock(t0_ns=block_t0_ns(self.t0_ns, self._next, self.rate_hz), rate_hz=self.rate_hz,
+                                   volts=V, first_index=self._next))
+        self._next = j_end
+        # keep the rows still needed for interpolation (the next sample's physics time minus one row)
+        s_next = self._next * self._dt_sample_ns - self._delay_ns
+        keep = max(0, int(np.searchsorted(self._tw, s_next, side="right")) - 2)
+        if keep:
+            self._tw = self._tw[keep:]
+            self._W = self._W[keep:]
+
+    def _time_needed_ns(self, last_index: int) -> int:
+        """Runtime time at which sample ``last_index`` can be generated."""
+        s = last_index * self._dt_sample_ns - self._delay_ns
+        k = max(0, math.ceil(s / self._period - 1e-9))
+        return int(self._t_k0 + (k + 1) * self._period)
+
+    def _catch_up(self, t_ns: int) -> None:
+        with self.rt.lock:
+            self.rt.run_events(t_ns)
+            self.rt.advance_to(t_ns)
+            self._pull()
+
+    def _check_lost(self) -> None:
+        if self._pending_lost:
+            lost, self._pending_lost = self._pending_lost, 0
+            self.samples_lost += lost
+            raise DaqOverrun(lost, f"simulated DAQ: {lost} plant steps of force data were dropped because the "
+                             "DAQ was not read for too long; read it at least every minute")
+
+    def _read(self, n: int, timeout_s: float) -> DaqBlock:
+        last = self._last_end + n - 1
+        t_need = max(self._time_needed_ns(last), block_t0_ns(self.t0_ns, last, self.rate_hz))
+        now = self.clock.now_ns()
+        if not self.clock.virtual and t_need - now > timeout_s * 1e9:
+            self.clock.sleep(timeout_s)
+            self._catch_up(self.clock.now_ns())
+            raise DaqTimeout(f"simulated DAQ: {n} samples not acquired within {timeout_s} s")
+        self.clock.sleep_until_ns(t_need)
+        self._catch_up(t_need)
+        self._check_lost()
+        block = self._chunks.pop(n)
+        if block is None:  # cannot happen unless the plant was not advanced (e.g. closed rig)
+            raise DaqTimeout(f"simulated DAQ: {n} samples not available (simulation not advancing)")
+        self._last_end = block.end_index
+        return self._stamped(block)
+
+    def _stamped(self, block: DaqBlock) -> DaqBlock:
+        """The block with t0 from the sample clock (the rechunker's t0 can be 1 ns off by rounding twice)."""
+        t0 = block_t0_ns(self.t0_ns, block.first_index, self.rate_hz)
+        if t0 == block.t0_ns:
+            return block
+        return DaqBlock(t0_ns=t0, rate_hz=block.rate_hz, volts=block.volts, first_index=block.first_index)
+
+    # ------------------------------------------------------------------ non-blocking
+    def available(self) -> int:
+        """Samples per channel ready now (the simulation is brought up to the clock's now first)."""
+        self._require_started()
+        self._catch_up(self.clock.now_ns())
+        return self._chunks._contiguous()
+
+    def read_available(self, max_n: int | None = None) -> DaqBlock | None:
+        """Whatever samples are ready now (at most ``max_n``), or None; never waits."""
+        self._require_started()
+        self._catch_up(self.clock.now_ns())
+        self._check_lost()
+        avail = self._chunks._contiguous()
+        if avail == 0:
+            return None
+        block = self._chunks.pop(min(avail, max_n) if max_n else avail, partial=True)
+        if block is None:
+            return None
+        self._last_end = block.end_index
+        return self._stamped(block)
+
+    def _require_started(self) -> None:
+        if self._closed:
+            raise DaqError("DAQ source is closed; create a new one to acquire again")
+        if not self._started:
+            raise DaqError("DAQ source not started: call start() before reading")
+
+
+class DaqSocketServer:
+    """Serve DAQ blocks over loopback TCP (``drivers.fsm.daq_socket`` wire format), one client at a time.
+
+    ``make_source()`` builds a fresh DaqSource per connection (so each client's stream starts at index 0); the
+    server thread reads ``block_size`` samples at a time and sends each block as one frame.
+    """
+
+    def __init__(self, make_source: Callable[[], object], host: str = "127.0.0.1", port: int = 0,
+                 block_size: int = 250, dtype: str = "float64") -> None:
+        self._make = make_source
+        self.block_size = int(block_size)
+        self.dtype = dtype
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._sock.bind((host, int(port)))
+        self._sock.listen(1)
+        self._sock.settimeout(0.2)
+        self.host, self.port = self._sock.getsockname()[:2]
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        self.blocks_sent = 0
+
+    @property
+    def address(self) -> str:
+        return f"{self.host}:{self.port}"
+
+    def start(self) -> "DaqSocketServer":
+        self._thread = threading.Thread(target=self._serve, name="sim-daq-server", daemon=True)
+        self._thread.start()
+        return self
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            try:
+                conn, _ = self._sock.accept()
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            try:
+                self._stream(conn)
+            except Exception as exc:  # noqa: BLE001 - reported through .error
+                self.error = exc
+            finally:
+                try:
+                    conn.close()
+                except OSError:
+                    pass
+
+    def _stream(self, conn: socket.socket) -> None:
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        src = self._make()
+        try:
+            src.start()
+            while not self._stop.is_set():
+                try:
+                    block = src.read_block(self.block_size, timeout_s=0.5)
+                except DaqTimeout:
+                    continue
+                try:
+                    conn.sendall(encode_block(block, self.dtype))
+                except OSError:
+                    return  # client went away
+                self.blocks_sent += 1
+        finally:
+            src.close()
+
+    def stop(self) -> None:
+        self._stop.set()
+        try:
+            self._sock.close()
+        except OSError:
+            pass
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)

@@ -1,0 +1,476 @@
+"""Injectable effects of the simulated rig: what real hardware adds to the nominal model.
+
+Effects are named only in the *simulator's* settings (the rig file's ``sim.effects``, ``rig run --sim-effect``,
+``rig sim serve --effect``); the analysis is never told. Each effect is a small class with typed parameters
+(name, unit, default, allowed range) and a docstring saying where it shows in the data. Parse one from the
+command-line form ``NAME:param=value,...`` with :func:`parse_effect`, or from ``(name, {param: value})`` with
+:func:`make_effect`.
+
+Kinds (what the simulator does with it):
+
+* ``plant``  -- a crank torque (Nm at the crank) added to the dynamics every loop step: :meth:`PlantEffect.torques`.
+* ``model``  -- a change of the true model's parameters (inertia, stiffness, gravity direction).
+* ``encoder`` -- what the drive's motor encoder sees differs from the crank (backlash).
+* ``sensor`` -- acts on the DAQ volts (offset, drift, gain) or on its timing (delay).
+* ``clock``  -- changes a drive's crystal (``WhistleConfig.tm_skew_ppm``).
+
+Axis / drive / channel parameters are numbers because the config carries floats: ``axis=0`` both cranks,
+``1`` or ``2`` one crank; ``channel=0`` all six load cells, ``1..6`` one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, replace
+from typing import Any, ClassVar, Iterable
+
+import numpy as np
+
+
+class EffectError(ValueError):
+    """An effect name or parameter is not valid; the message lists what is allowed."""
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    unit: str
+    default: float
+    low: float
+    high: float
+    doc: str
+    integer: bool = False
+
+
+class Effect:
+    """Base class. Subclasses set ``name``, ``kind``, ``shows_in`` and ``params``."""
+
+    name: ClassVar[str] = ""
+    kind: ClassVar[str] = ""
+    shows_in: ClassVar[str] = ""
+    params: ClassVar[tuple[Param, ...]] = ()
+
+    def __init__(self, **values: float) -> None:
+        allowed = {p.name: p for p in self.params}
+        for k in values:
+            if k not in allowed:
+                raise EffectError(f"effect {self.name!r}: unknown parameter {k!r}; allowed: "
+                                  f"{', '.join(allowed) or '(none)'}")
+        self.values: dict[str, float] = {}
+        for p in self.params:
+            raw = values.get(p.name, p.default)
+            try:
+                v = float(raw)
+            except (TypeError, ValueError):
+                raise EffectError(f"effect {self.name!r}: {p.name} must be a number ({p.unit}), got {raw!r}") from None
+            if not (p.low <= v <= p.high) or math.isnan(v):
+                raise EffectError(f"effect {self.name!r}: {p.name} = {v:g} {p.unit} is outside the allowed range "
+                                  f"{p.low:g}..{p.high:g}")
+            if p.integer and v != int(v):
+                raise EffectError(f"effect {self.name!r}: {p.name} must be a whole number, got {v:g}")
+            self.values[p.name] = v
+            setattr(self, p.name, int(v) if p.integer else v)
+
+    def describe(self) -> dict[str, Any]:
+        """``{"name", "params"}``: what the truth file records."""
+        return {"name": self.name, "params": dict(self.values)}
+
+    def __repr__(self) -> str:
+        args = ",".join(f"{k}={v:g}" for k, v in self.values.items())
+        return f"{self.name}:{args}"
+
+    @staticmethod
+    def _axes(axis: int) -> tuple[bool, bool]:
+        return (axis in (0, 1), axis in (0, 2))
+
+
+_AXIS = Param("axis", "-", 0, 0, 2, "crank: 0 = both, 1 or 2 = that crank only", integer=True)
+_CHANNEL = Param("channel", "-", 0, 0, 6, "load-cell channel: 0 = all six, 1..6 = that one", integer=True)
+
+
+# ---------------------------------------------------------------------------------------------- plant torques
+class PlantEffect(Effect):
+    kind: ClassVar[str] = "plant"
+
+    def bind(self, model) -> None:
+        """Called once with the true model before the first step."""
+
+    def torques(self, phi1: float, phi2: float, w1: float, w2: float, tau1: float, tau2: float
+                ) -> tuple[float, float]:
+        """Extra crank torques (q1, q2) [Nm] at this state; ``tau`` = motor torque at the crank [Nm]."""
+        return 0.0, 0.0
+
+    def wrench_extra(self, model, phi: np.ndarray, dphi: np.ndarray) -> np.ndarray | None:
+        """Extra load (n, 6) on the sensor from forces external to the rig (air), or None."""
+        return None
+
+
+class CoulombFriction(PlantEffect):
+    """Dry friction in each gearbox: ``q = -torque_nm * tanh(omega / smoothing_rad_s)`` at the crank.
+
+    Shows in: the motor current (IQ): at constant crank speed the mean current rises by
+    ``torque_nm / (km i eta)`` (0.02 Nm -> +0.072 A) with the sign of the speed; at reversals as a step.
+    Not in the force sensor directly (internal to the rig): only through the motion it disturbs."""
+
+    name = "coulomb_friction"
+    shows_in = "motor current IQ (+torque_nm/(km*i*eta) at constant speed, sign of speed)"
+    params = (Param("torque_nm", "Nm", 0.02, 0.0, 2.0, "friction torque at the crank"),
+              Param("smoothing_rad_s", "rad/s", 0.05, 1e-4, 10.0, "speed below which friction is smoothed (tanh)"),
+              _AXIS)
+
+    def torques(self, phi1, phi2, w1, w2, tau1, tau2):
+        a1, a2 = self._axes(self.axis)
+        fc, ws = self.torque_nm, self.smoothing_rad_s
+        return (-fc * math.tanh(w1 / ws) if a1 else 0.0, -fc * math.tanh(w2 / ws) if a2 else 0.0)
+
+
+class ViscousFriction(PlantEffect):
+    """Extra viscous friction ``q = -coefficient_nms_rad * omega`` on top of the model's damping d.
+
+    Shows in: the motor current: ``+coefficient * omega / (km i eta)`` proportional to the crank speed."""
+
+    name = "viscous_friction"
+    shows_in = "motor current IQ (+c*omega/(km*i*eta), proportional to speed)"
+    params = (Param("coefficient_nms_rad", "Nms/rad", 0.01, 0.0, 10.0, "viscous coefficient at the crank"), _AXIS)
+
+    def torques(self, phi1, phi2, w1, w2, tau1, tau2):
+        a1, a2 = self._axes(self.axis)
+        c = self.coefficient_nms_rad
+        return (-c * w1 if a1 else 0.0, -c * w2 if a2 else 0.0)
+
+
+class Cogging(PlantEffect):
+    """Motor cogging: ``q = amplitude_nm * sin(periods_per_motor_rev * i * phi + phase_rad)`` at the crank.
+
+    Shows in: a ripple of the motor current (IQ) at ``periods_per_motor_rev * i`` periods per crank revolution
+    (6 x 18 = 108 per turn: 432 Hz at 4 Hz flapping), amplitude ``amplitude_nm / (km i eta)`` where the loop is
+    stiff; a small position ripple where it is not."""
+
+    name = "cogging"
+    shows_in = "motor current IQ ripple at periods_per_motor_rev*i per crank revolution"
+    params = (Param("amplitude_nm", "Nm", 0.01, 0.0, 1.0, "cogging torque amplitude at the crank"),
+              Param("periods_per_motor_rev", "1/rev", 6, 1, 100, "cogging periods per motor revolution", integer=True),
+              Param("phase_rad", "rad", 0.0, -10.0, 10.0, "phase at crank angle 0"),
+              _AXIS)
+
+    def bind(self, model) -> None:
+        self._k = self.periods_per_motor_rev * float(model.gear_ratio)
+
+    def torques(self, phi1, phi2, w1, w2, tau1, tau2):
+        a1, a2 = self._axes(self.axis)
+        A, k, ph = self.amplitude_nm, self._k, self.phase_rad
+        return (A * math.sin(k * phi1 + ph) if a1 else 0.0, A * math.sin(k * phi2 + ph) if a2 else 0.0)
+
+
+class AeroQuadratic(PlantEffect):
+    """Quadratic air drag on the wing: a force ``f = -drag_n_s2 * theta' |theta'|`` tangential at the wing centre
+    (``L`` = wing.com_from_root_m from the flap axis), ``theta`` the flap angle.
+
+    Shows in: the force sensor -- a load perpendicular to the wing at the wing centre (mostly Fy near mid-stroke,
+    with Mx) at odd harmonics of the flap frequency -- and in the motor currents, which supply
+    the extra crank torque ``q_k = L f dtheta/dphi_k`` (dissipative: power ``L f theta'`` < 0)."""
+
+    name = "aero_quadratic"
+    shows_in = "force sensor Fy/Fz/Mx (load normal to the wing) and motor current IQ"
+    params = (Param("drag_n_s2", "N s^2/rad^2", 0.005, 0.0, 1.0, "tangential force at the wing centre per (flap rate)^2"),)
+
+    def bind(self, model) -> None:
+        g = model.geometry
+        self._g = g
+        self._L = float(model.params.wing.com_from_root_m)
+        self._root = tuple(float(x) for x in model.params.wing.root_yz_m)
+
+    def _dpsi(self, phi: float) -> float:
+        g, h = self._g, 1e-6
+        z = g.crank_zero
+        return (g.psi_scalar(phi + z + h) - g.psi_scalar(phi + z - h)) / (2 * h)
+
+    def torques(self, phi1, phi2, w1, w2, tau1, tau2):
+        d1, d2 = self._dpsi(phi1), self._dpsi(phi2)
+        rate = -0.5 * (d1 * w1 + d2 * w2)  # flap rate theta'
+        m_theta = self._L * (-self.drag_n_s2 * rate * abs(rate))
+        return (m_theta * (-0.5 * d1), m_theta * (-0.5 * d2))
+
+    def wrench_extra(self, model, phi, dphi):
+        from rig.model.kinematics import wing_kinematics
+
+        wk = wing_kinematics(phi, model.geometry, dphi=dphi)
+        th, rate = wk.flap_rad, wk.flap_rate_rad_s
+        f = -self.drag_n_s2 * rate * np.abs(rate)
+        F = np.zeros((th.shape[0], 3))
+        F[:, 1] = f * np.cos(th)
+        F[:, 2] = -f * np.sin(th)
+        r = np.zeros_like(F)
+        r[:, 1] = self._root[0] + self._L * np.sin(th)
+        r[:, 2] = self._root[1] + self._L * np.cos(th)
+        return np.concatenate([F, np.cross(r, F)], axis=1)
+
+
+# ---------------------------------------------------------------------------------------------- encoder
+class Backlash(Effect):
+    """Gearbox play: the motor encoder (before the gearbox) leads the crank by ``+width/2`` while the motor
+    pushes forward and lags by ``width/2`` while it brakes: ``offset = width/2 * tanh(tau / torque_scale_nm)``.
+
+    Shows in: the drive's position (PX) minus the true crank angle (truth file) switches by ``width_deg`` with the
+    sign of the motor current (IQ); so a phase measured from the drives is wrong by up to ``width_deg`` where the
+    two motors' torques have opposite signs, and the wing motion (force sensor) jerks at torque reversals."""
+
+    name = "backlash"
+    kind = "encoder"
+    shows_in = "drive position PX vs true crank angle (+-width/2 with the sign of IQ)"
+    params = (Param("width_deg", "deg", 0.2, 0.0, 10.0, "total play at the crank"),
+              Param("torque_scale_nm", "Nm", 0.005, 1e-6, 1.0, "motor torque over which the play is taken up (tanh)"),
+              _AXIS)
+
+    def offsets_rad(self, tau1: float, tau2: float) -> tuple[float, float]:
+        a1, a2 = self._axes(self.axis)
+        h = 0.5 * math.radians(self.width_deg)
+        s = self.torque_scale_nm
+        return (h * math.tanh(tau1 / s) if a1 else 0.0, h * math.tanh(tau2 / s) if a2 else 0.0)
+
+
+# ---------------------------------------------------------------------------------------------- model changes
+class ModelEffect(Effect):
+    kind: ClassVar[str] = "model"
+
+    def param_changes(self, params) -> dict[str, Any]:
+        """Nested changes for ``ModelParams.with_changes`` ({} for none)."""
+        return {}
+
+    def gravity(self, g_vec: tuple[float, float, float]) -> tuple[float, float, float]:
+        return g_vec
+
+
+class InertiaError(ModelEffect):
+    """The true crank-axis inertia differs from the nominal: ``J_true = (1 + fraction) * J_axis`` at rest.
+
+    Shows in: the motor current during accelerations (ramps; the harmonics at the flap frequency) and in the
+    resonance frequencies (identification: omega ~ 1/sqrt(J))."""
+
+    name = "inertia_error"
+    shows_in = "motor current IQ during accelerations; resonance frequencies"
+    params = (Param("fraction", "-", 0.1, -0.5, 2.0, "relative error of the axis inertia"),)
+
+    def param_changes(self, params):
+        return {"inertia": {"j_axis_kgm2": params.j_axis_kgm2 * (1.0 + self.fraction)}}
+
+
+class StiffnessError(ModelEffect):
+    """The true wing torsional stiffness differs: ``k_t,true = (1 + fraction) * k_t``.
+
+    Shows in: the difference of the two motor currents when the cranks are phase-shifted (the spring torque
+    k_t (psi1 - psi2)), the twist-mode resonance omega_R (~sqrt(k_t)), the pitching moment Mz."""
+
+    name = "stiffness_error"
+    shows_in = "current difference IQ1-IQ2 at a phase shift; resonance omega_R"
+    params = (Param("fraction", "-", 0.2, -0.9, 5.0, "relative error of k_t"),)
+
+    def param_changes(self, params):
+        return {"wing": {"torsional_stiffness_nm_rad": params.wing.torsional_stiffness_nm_rad * (1.0 + self.fraction)}}
+
+
+class MountTilt(ModelEffect):
+    """The rig is mounted tilted by ``angle_deg`` about the FSM x axis (the flap axis direction): gravity in the
+    sensor frame is rotated, ``g = R_x(angle) g_nominal``.
+
+    Shows in: the static load on the sensor (Fy = -m g sin(angle) of the moving parts and of the setup: the tare
+    holds it) and the gravity torque on the cranks (mean current at rest and its first harmonic)."""
+
+    name = "mount_tilt"
+    shows_in = "static Fy/Mz of the sensor (tare); gravity torque in IQ"
+    params = (Param("angle_deg", "deg", 1.0, -30.0, 30.0, "tilt about the FSM x axis"),)
+
+    def gravity(self, g_vec):
+        a = math.radians(self.angle_deg)
+        gx, gy, gz = g_vec
+        return (gx, math.cos(a) * gy - math.sin(a) * gz, math.sin(a) * gy + math.cos(a) * gz)
+
+
+# ---------------------------------------------------------------------------------------------- sensor
+class SensorEffect(Effect):
+    kind: ClassVar[str] = "sensor"
+
+    def _mask(self) -> np.ndarray:
+        m = np.zeros((6, 1))
+        if self.channel == 0:
+            m[:] = 1.0
+        else:
+            m[self.channel - 1] = 1.0
+        return m
+
+    def apply_volts(self, volts: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+        """Volts (6, n) at seconds since DAQ start ``t_s`` (n,) -> volts."""
+        return volts
+
+
+class SensorOffset(SensorEffect):
+    """A constant offset of the load-cell amplifier: ``V += volts`` on the channel.
+
+    Shows in: the mean volts of that channel shift by ``volts`` (the wrench through the calibration); a tare
+    taken with the effect present removes it."""
+
+    name = "sensor_offset"
+    shows_in = "mean DAQ volts of the channel (+volts); removed by the tare"
+    params = (Param("volts", "V", 0.01, -10.0, 10.0, "offset"), _CHANNEL)
+
+    def apply_volts(self, volts, t_s):
+        return volts + self.volts * self._mask()
+
+
+class SensorDrift(SensorEffect):
+    """A linear drift of the amplifier from DAQ start: ``V += volts_per_s * t``.
+
+    Shows in: the channel's volts ramp (thermal drift); a tare taken at the start does not remove it, so the
+    wrench drifts through the calibration."""
+
+    name = "sensor_drift"
+    shows_in = "DAQ volts of the channel ramp by volts_per_s; not removed by the tare"
+    params = (Param("volts_per_s", "V/s", 1e-4, -1.0, 1.0, "drift rate"), _CHANNEL)
+
+    def apply_volts(self, volts, t_s):
+        return volts + self.volts_per_s * self._mask() * t_s[None, :]
+
+
+class SensorGain(SensorEffect):
+    """A gain error of the amplifier: ``V *= (1 + fraction)`` on the channel (applied before offsets/noise).
+
+    Shows in: that channel's volts (dynamic and static part) scaled by 1 + fraction; after the calibration the
+    error spreads over the wrench components that use that load cell."""
+
+    name = "sensor_gain"
+    shows_in = "DAQ volts of the channel scaled by (1+fraction)"
+    params = (Param("fraction", "-", 0.02, -0.5, 0.5, "relative gain error"), _CHANNEL)
+
+    def apply_volts(self, volts, t_s):
+        return volts * (1.0 + self.fraction * self._mask())
+
+
+class DaqDelay(Effect):
+    """The DAQ time stamps lag the physics: the sample stamped ``t`` holds the load of ``t - delay_ms``.
+
+    Shows in: the force-sensor data vs the crank motion: their cross-correlation peak shifts by ``delay_ms``; a
+    phase lag of ``360 f delay`` degrees at flap frequency f."""
+
+    name = "daq_delay"
+    kind = "sensor"
+    shows_in = "force-sensor timing: cross-correlation with the crank motion shifts by delay_ms"
+    params = (Param("delay_ms", "ms", 1.0, 0.0, 100.0, "delay of the samples behind their time stamps"),)
+
+
+# ---------------------------------------------------------------------------------------------- clock
+class ClockSkew(Effect):
+    """One drive's crystal runs fast by ``ppm`` (added to whatever skew the simulated rig already gives it).
+
+    Shows in: that drive's TM counter (and its loop, speeds and recorder timing) runs ``1 + ppm*1e-6`` times the
+    true rate; a naive clock map between the two drives' times drifts by ppm * elapsed time."""
+
+    name = "clock_skew"
+    kind = "clock"
+    shows_in = "TM of the drive runs (1+ppm*1e-6) times true time"
+    params = (Param("drive", "-", 2, 1, 8, "which drive (1-based)", integer=True),
+              Param("ppm", "ppm", 20.0, -500.0, 500.0, "extra crystal skew"))
+
+    def apply(self, configs: list) -> list:
+        if self.drive > len(configs):
+            raise EffectError(f"effect 'clock_skew': drive = {self.drive} but the rig has {len(configs)} drives "
+                              f"(allowed 1..{len(configs)})")
+        out = list(configs)
+        c = out[self.drive - 1]
+        out[self.drive - 1] = replace(c, tm_skew_ppm=c.tm_skew_ppm + self.ppm)
+        return out
+
+
+# ---------------------------------------------------------------------------------------------- registry
+EFFECTS: dict[str, type[Effect]] = {
+    c.name: c for c in (CoulombFriction, ViscousFriction, Backlash, AeroQuadratic, Cogging, InertiaError,
+                        StiffnessError, ClockSkew, SensorOffset, SensorDrift, SensorGain, DaqDelay, MountTilt)
+}
+
+
+def make_effect(name: str, params: dict[str, float] | None = None) -> Effect:
+    """An effect by name with parameters (missing ones take their defaults)."""
+    cls = EFFECTS.get(str(name).strip())
+    if cls is None:
+        raise EffectError(f"unknown simulator effect {name!r}; allowed: {', '.join(EFFECTS)}")
+    return cls(**(params or {}))
+
+
+def parse_effect(text: str) -> Effect:
+    """``NAME`` or ``NAME:param=value,param=value`` -> an effect (precise error otherwise)."""
+    name, _, rest = str(text).partition(":")
+    name = name.strip()
+    if name not in EFFECTS:
+        raise EffectError(f"unknown simulator effect {name!r} in {text!r}; allowed: {', '.join(EFFECTS)}")
+    values: dict[str, float] = {}
+    for part in filter(None, (p.strip() for p in rest.split(","))):
+        key, eq, val = part.partition("=")
+        if not eq or not key.strip():
+            raise EffectError(f"effect {name!r}: {part!r} is not param=value (in {text!r})")
+        try:
+            values[key.strip()] = float(val)
+        except ValueError:
+            raise EffectError(f"effect {name!r}: {key.strip()} = {val!r} is not a number") from None
+    return EFFECTS[name](**values)
+
+
+def catalogue() -> list[dict[str, Any]]:
+    """Every effect with kind, where it shows, and its parameters (for ``rig sim effects``)."""
+    out = []
+    for cls in EFFECTS.values():
+        out.append({
+            "name": cls.name, "kind": cls.kind, "shows_in": cls.shows_in,
+            "doc": " ".join((cls.__doc__ or "").split()),
+            "params": [{"name": p.name, "unit": p.unit, "default": p.default, "min": p.low, "max": p.high,
+                        "doc": p.doc} for p in cls.params],
+        })
+    return out
+
+
+class EffectSet:
+    """The effects in force, sorted by kind."""
+
+    def __init__(self, effects: Iterable[Effect] = ()) -> None:
+        self.all: list[Effect] = list(effects)
+        self.plant = [e for e in self.all if isinstance(e, PlantEffect)]
+        self.model = [e for e in self.all if isinstance(e, ModelEffect)]
+        self.backlash = [e for e in self.all if isinstance(e, Backlash)]
+        self.sensor = [e for e in self.all if isinstance(e, SensorEffect)]
+        self.clock = [e for e in self.all if isinstance(e, ClockSkew)]
+        self.delay_s = sum(e.delay_ms for e in self.all if isinstance(e, DaqDelay)) * 1e-3
+
+    def true_model(self, nominal):
+        """The true model: the nominal one with model effects applied (the same object if there are none)."""
+        if not self.model:
+            return nominal
+        from rig.model import RigModel
+        from rig.model.dynamics import _make_accelerations
+        from rig.model.wrench import make_reaction_wrench_scalar
+
+        params = nominal.params
+        for e in self.model:
+            ch = e.param_changes(params)
+            if ch:
+                params = params.with_changes(ch)
+        m = RigModel(params)
+        g = m.g_vec
+        for e in self.model:
+            g = e.gravity(g)
+        if g != m.g_vec:
+            geo = m.geometry
+            m.g_vec = g
+            m._g_fb = (geo.cos_g * g[1] + geo.sin_g * g[2], -geo.sin_g * g[1] + geo.cos_g * g[2])
+            m.accelerations = _make_accelerations(m)
+            m.reaction_wrench_scalar = make_reaction_wrench_scalar(m)
+        return m
+
+    def drive_configs(self, configs: list) -> list:
+        for e in self.clock:
+            configs = e.apply(configs)
+        return configs
+
+    def describe(self) -> list[dict[str, Any]]:
+        return [e.describe() for e in self.all]
+
+    def to_json(self) -> str:
+        return json.dumps(self.describe())
