@@ -8,7 +8,19 @@ from __future__ import annotations
 
 import typer
 
-from rig.cli import drive_cmds, fsm_cmds, model_cmds, recorder_cmds, run_cmds, sim_cmds, tare_cmds, tune_cmds
+from rig.cli import (
+    analyze_cmds,
+    control_cmds,
+    drive_cmds,
+    fsm_cmds,
+    model_cmds,
+    recorder_cmds,
+    run_cmds,
+    sim_cmds,
+    tare_cmds,
+    trace_cmds,
+    tune_cmds,
+)
 
 app = typer.Typer(
     name="rig",
@@ -22,6 +34,9 @@ run_cmds.register(app)
 recorder_cmds.register(app)
 tare_cmds.register(app)
 tune_cmds.register(app)
+analyze_cmds.register(app)
+trace_cmds.register(app)
+control_cmds.register(app)
 drive_cmds.register(app)
 app.add_typer(sim_cmds.app, name="sim")
 app.add_typer(fsm_cmds.app, name="fsm")

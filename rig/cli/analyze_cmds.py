@@ -1,0 +1,76 @@
+"""``rig analyze RUN.mcap``: aerodynamic loads per step from a run recording (report §7, eqs. 59–63)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from rig.cli.common import console, err_console, fail, print_json
+
+
+def register(app: typer.Typer) -> None:
+    app.command("analyze")(analyze)
+
+
+def analyze(
+    run_file: Path = typer.Argument(..., help="The run recording (RUN.mcap from `rig run` / `rig demo`)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Folder for analysis.json and the PNG plots."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Model parameters YAML (default: the rig's "
+                                                                 "model_params, else the built-in model)."),
+    skip_s: float = typer.Option(0.5, "--skip-s", help="Seconds dropped after the phase move of a step (0..60)."),
+    n_bins: int = typer.Option(72, "--bins", help="Crank-angle bins per revolution (8..3600)."),
+    tare: str = typer.Option("auto", "--tare", help="Was the recorded wrench tared: auto (from the recording), "
+                                                    "applied, none."),
+    plots: bool = typer.Option(True, "--plots/--no-plots", help="With --out: write the PNG plots."),
+) -> None:
+    """Per step: measured and simulated wrench (model driven by the measured crank motion), aero = measured −
+    simulated at the FSM origin, body and wing centre, with 95 % intervals; phase and servo errors, currents."""
+    from rig.analysis.loads import AnalysisError, AnalysisOptions, analyze_run
+    from rig.analysis.report import TABLE_HEADER, run_json, table_rows
+    from rig.analysis.run_data import RunDataError
+
+    if params is not None and not params.is_file():
+        fail(f"--params {params}: no such file")
+    opts = AnalysisOptions(skip_s=skip_s, n_bins=n_bins, tare=tare)
+    try:
+        opts.check()
+    except AnalysisError as exc:
+        fail(f"bad option: {exc}")
+    try:
+        result = analyze_run(run_file, opts, params_path=params)
+    except (RunDataError, AnalysisError) as exc:
+        fail(str(exc))
+    written: list[str] = []
+    if out is not None:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            fail(f"--out {out}: cannot create the folder ({exc.strerror})")
+        if plots:
+            from rig.analysis.plots import write_plots
+
+            written = [str(p) for p in write_plots(result, out)]
+        doc = run_json(result, opts.confidence, written)
+        tmp = out / "analysis.json.tmp"
+        tmp.write_text(json.dumps(doc, indent=2) + "\n")
+        tmp.replace(out / "analysis.json")
+    doc = run_json(result, opts.confidence, written)
+    if as_json:
+        print_json(doc)
+        return
+    from rich.table import Table
+
+    t = Table(title=f"{run_file.name}: aero loads at the FSM origin (mean ± 95 % CI over revolutions)")
+    for h in TABLE_HEADER:
+        t.add_column(h, justify="right")
+    for row in table_rows(result):
+        t.add_row(*row)
+    console.print(t)
+    for w in result.warnings:
+        err_console.print(f"warning: {w}", highlight=False, soft_wrap=True)
+    if out is not None:
+        console.print(f"wrote {out / 'analysis.json'}" + (f" and {len(written)} plots" if written else ""))

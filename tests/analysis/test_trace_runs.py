@@ -1,0 +1,139 @@
+"""Run tracer on campaigns the test simulates from rig.model: closed loop (feedforward + PD), an added crank torque
+from a known simulator effect (sim_backends.effects, the simulator's own vocabulary), encoder quantisation
+(36000 counts/rev) and current noise."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from drivers.units import DEFAULT_COUNTS_PER_REV
+from rig.analysis.trace.runs import RunArrays, trace_runs, updated_model_doc, write_model_file
+from rig.model import RigModel, load_params
+from sim_backends.effects import EffectSet, make_effect
+
+FREQS_HZ = (1.0, 2.0, 3.0)
+PHS_RAD = math.radians(7.0)
+NOISE_A = 0.01
+
+
+def _reference(model, f_hz, t):
+    w0 = 2 * math.pi * f_hz
+    beta = 0.5                                    # speed modulation: accelerations make inertia visible
+    ph = w0 * t + beta * np.sin(w0 * t)
+    d = w0 + beta * w0 * np.cos(w0 * t)
+    dd = -beta * w0 * w0 * np.sin(w0 * t)
+    ref = np.stack([ph, ph - PHS_RAD], axis=1) + model.rest_phi
+    return ref, np.stack([d, d], axis=1), np.stack([dd, dd], axis=1)
+
+
+def _simulate(nominal, plant, effect, f_hz, seed, T=1.5, fs_sim=2000.0, fs_out=1000.0):
+    rng = np.random.default_rng(seed)
+    dt = 1.0 / fs_sim
+    t = np.arange(int(round(T * fs_sim))) * dt
+    ref, dref, ddref = _reference(nominal, f_hz, t)
+    iff = nominal.inverse_dynamics(ref, dref, ddref)[0]            # the controller knows only the nominal model
+    kt = nominal.torque_per_amp
+    J = nominal.params.j_axis_kgm2
+    wb = 2 * math.pi * 25
+    Kp, Kd = wb * wb * J / kt, 2 * 0.8 * wb * J / kt
+    acc = plant.accelerations
+    torques = effect.torques if effect is not None and hasattr(effect, "torques") else None
+
+    def f(x, i1, i2):
+        if torques is not None:
+            q1, q2 = torques(x[0], x[1], x[2], x[3], kt * i1, kt * i2)
+            a1, a2 = acc(x[0], x[1], x[2], x[3], i1, i2, q1, q2)
+        else:
+            a1, a2 = acc(x[0], x[1], x[2], x[3], i1, i2)
+        return np.array([x[2], x[3], a1, a2])
+
+    x = np.array([ref[0, 0], ref[0, 1], dref[0, 0], dref[0, 1]])
+    X, I = np.empty((t.size, 4)), np.empty((t.size, 2))
+    for j in range(t.size):
+        i1 = iff[j, 0] + Kp * (ref[j, 0] - x[0]) + Kd * (dref[j, 0] - x[2])
+        i2 = iff[j, 1] + Kp * (ref[j, 1] - x[1]) + Kd * (dref[j, 1] - x[3])
+        X[j], I[j] = x, (i1, i2)
+        k1 = f(x, i1, i2)
+        k2 = f(x + 0.5 * dt * k1, i1, i2)
+        k3 = f(x + 0.5 * dt * k2, i1, i2)
+        k4 = f(x + dt * k3, i1, i2)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    s = int(round(fs_sim / fs_out))
+    q = 2 * math.pi / DEFAULT_COUNTS_PER_REV
+    return RunArrays(t[::s], np.round(X[::s, :2] / q) * q, I[::s] + NOISE_A * rng.standard_normal(I[::s].shape),
+                     name=f"{f_hz:g} Hz")
+
+
+def _campaign(name=None, params=None):
+    nominal = RigModel()
+    effect = make_effect(name, params) if name else None
+    plant = EffectSet([effect]).true_model(nominal) if effect is not None else nominal
+    if effect is not None and hasattr(effect, "bind"):
+        effect.bind(plant)
+    return nominal, [_simulate(nominal, plant, effect, f, seed=i) for i, f in enumerate(FREQS_HZ)]
+
+
+def _rms(a):
+    return float(np.sqrt(np.mean(np.square(a))))
+
+
+def _size_for_20pct(name, key, unit_value, extra=None):
+    """The parameter that changes the current channel's RMS by about 40 % (measured by the test itself on a
+    campaign with a unit parameter, since the change is linear in the parameter for these effects)."""
+    _, clean = _campaign()
+    _, unit = _campaign(name, {key: unit_value, **(extra or {})})
+    c0 = np.concatenate([r.current_a for r in clean])
+    c1 = np.concatenate([r.current_a for r in unit])
+    per_unit = _rms(c1 - c0) / unit_value
+    from sim_backends.effects import EFFECTS
+
+    hi = next(p.high for p in EFFECTS[name].params if p.name == key)
+    return min(0.6 * _rms(c0) / per_unit, 0.8 * hi), c0
+
+
+CASES = [
+    ("coulomb_friction", "torque_nm", 0.05, None),
+    ("viscous_friction", "coefficient_nms_rad", 0.01, None),
+    ("aero_quadratic", "drag_n_s2", 0.005, None),
+    ("stiffness_error", "fraction", 0.2, None),
+]
+
+
+@pytest.mark.parametrize("name,key,unit,extra", CASES, ids=[c[0] for c in CASES])
+def test_run_tracer_finds_hidden_crank_effect(name, key, unit, extra, tmp_path):
+    value, c0 = _size_for_20pct(name, key, unit, extra)
+    nominal, runs = _campaign(name, {key: value, **(extra or {})})
+    c = np.concatenate([r.current_a for r in runs])
+    assert _rms(c - c0) >= 0.2 * _rms(c0), "the effect must change the channel by >= 20 % of its RMS"
+    rep = trace_runs(runs, nominal)
+    assert rep["ranking"]["currents"][0]["name"].split("[")[0] == name
+    assert [e["name"] for e in rep["effects"]] == [name], rep["effects"]
+    got = rep["effects"][0]["parameters"][key]
+    assert abs(got - value) <= 0.10 * abs(value), (got, value)
+    for ch in ("current_1", "current_2"):
+        assert rep["channels"][ch]["after"]["rms"] < rep["channels"][ch]["before"]["rms"]
+    if extra:
+        for k, v in extra.items():
+            assert rep["effects"][0]["parameters"][k] == v
+    doc = updated_model_doc(nominal, rep["effects"], rep["_chosen"])
+    p = write_model_file(doc, tmp_path / "model.yaml")
+    reloaded = load_params(p)                          # the updated file loads as model parameters
+    if name == "inertia_error":
+        assert reloaded.j_axis_kgm2 == pytest.approx(nominal.params.j_axis_kgm2 * (1 + got))
+    if name == "stiffness_error":
+        assert reloaded.wing.torsional_stiffness_nm_rad == pytest.approx(3.35 * (1 + got))
+
+
+def test_run_tracer_clean_campaign_adds_nothing():
+    nominal, runs = _campaign()
+    rep = trace_runs(runs, nominal)
+    assert rep["effects"] == []
+    for ch in ("current_1", "current_2"):
+        # the residual is the current noise the test added
+        assert rep["channels"][ch]["before"]["rms"] == pytest.approx(NOISE_A, rel=0.3)
+    rep.pop("_signals"), rep.pop("_chosen", None)
+    json.dumps(rep)
