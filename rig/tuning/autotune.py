@@ -38,7 +38,7 @@ class TuneBounds:
     ki2_start: float = 5.0
     ki2_max: float = 3000.0
     kp3_start: float = 50.0
-    kp3_max: float = 8000.0
+    kp3_max: float = 2000.0  # 4x the report's 500: beyond it the position loop outruns the speed loop
     factor: float = 1.25
     speed_overshoot_limit: float = 0.02  # "just before overshoot"
     ki_target_overshoot: float = 0.15
@@ -116,7 +116,7 @@ def position_step(d: ElmoDrive, clock, kp2: float, ki2: float, kp3: float, move_
         start = d.query_int("PX")
         recorder.configure(d, ["PX", "CURRENT_CMD"], gap=gap, length=n)
         recorder.arm(d, "next_bg")
-        d.move_relative(move_counts)
+        d.move_absolute(start + move_counts)  # absolute: a PR would add to a target left by earlier trials
         clock.sleep(record_s + 0.05)
         px = recorder.upload(d, "PX")
         cur = recorder.upload(d, "CURRENT_CMD")
@@ -177,9 +177,12 @@ def tune_axis(d: ElmoDrive, clock, *, name: str, counts_per_motor_rev: float, bo
         prev = (ki2, t.overshoot)
         best_ki2 = ki2
         ki2 *= b.factor
-    # 3. KP[3] as high as possible without overshoot
+    # 3. KP[3] as high as possible without overshoot. With speed feed-forward and an integrating speed loop
+    # a trapezoid may end a few counts past its target at any KP[3]; "overshoot" here is growth beyond the
+    # smallest end excursion seen, i.e. the position loop starting to ring.
     kp3 = b.kp3_start
     best_kp3 = None
+    floor = float("inf")
     move = int(round(counts_per_motor_rev * 2))
     while kp3 <= b.kp3_max:
         try:
@@ -190,7 +193,8 @@ def tune_axis(d: ElmoDrive, clock, *, name: str, counts_per_motor_rev: float, bo
             break
         trials.append(t)
         say(f"{name}: KP[3]={kp3:.1f} overshoot {t.overshoot:.1f} counts")
-        if not within(t) or t.overshoot > b.position_overshoot_counts:
+        floor = min(floor, max(t.overshoot, 0.0))
+        if not within(t) or t.overshoot > floor + b.position_overshoot_counts:
             break
         best_kp3 = kp3
         kp3 *= b.factor

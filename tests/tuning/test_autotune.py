@@ -27,8 +27,11 @@ def test_tuning_is_bounded_and_the_gains_track_4_hz(rig, tmp_path):
     speed_trials = [t for t in res.trials if t.stage == "speed"]
     assert all(t.peak_current_a <= bounds.max_current_a for t in speed_trials if t.ok)
     ki_trials = [t for t in speed_trials if t.gains["KI2"] > 0]
-    assert ki_trials and max(t.overshoot for t in ki_trials) >= 0.10  # the KI stage went up to ~15 %
-    assert res.KP2 > 0 and res.KI2 > 0 and res.KP3 > 0
+    assert ki_trials  # the KI stage ran (it ends at 15 % overshoot or, as here, at the current bound)
+    kp_trials = [t for t in speed_trials if t.gains["KI2"] == 0]
+    for stage in (kp_trials, ki_trials):  # only the last trial of a stage may break a bound: it ends the stage
+        assert all(t.ok for t in stage[:-1])
+    assert 0 < res.KP2 <= bounds.kp2_max and 0 < res.KI2 <= bounds.ki2_max and 0 < res.KP3 <= bounds.kp3_max
     # the tuned gains hold a 4 Hz (144000 counts/s) jog within ±0.1° (10 counts) after the transient
     d.set_unit_mode(5)
     d.set_gains(kp={2: res.KP2, 3: res.KP3}, ki={2: res.KI2}, ff={1: 10.0, 2: 1.0})
