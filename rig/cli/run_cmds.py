@@ -128,6 +128,25 @@ def resume(
                               sim_effects=[], sim_truth=None, resumed_from=remaining[0].index))
 
 
+def _demo_tare(rig, path: Path) -> Optional[Path]:
+    from drivers.fsm import FsmReader, load_calibration, measure_tare, save_tare
+    from rig.runner.session import open_session
+
+    session = open_session(rig)
+    try:
+        if session.daq is None:
+            return None
+        cal = load_calibration(rig.fsm.calibration)
+        session.daq.start()
+        try:
+            save_tare(measure_tare(FsmReader(session.daq, cal), 1.0, calibration=cal), path)
+        finally:
+            session.daq.stop()
+    finally:
+        session.close()
+    return path
+
+
 def demo(
     full: bool = typer.Option(False, "--full", help="The report's whole zero-wind sweep (4 x 25 s)."),
     out: Path = typer.Option(Path("runs"), "--out", help="Where the recording goes."),
@@ -143,9 +162,35 @@ def demo(
         rundir = RunDir.create(out, camp, rig)
     except RunDirError as exc:
         fail(str(exc))
+    # tare first, as an operator would: the simulated set-up at rest, motors off (same seed, same offsets)
+    rig.fsm.tare = _demo_tare(rig, rundir.path / "tare.yaml")
+    rundir.rig = rig
+    rundir.save()
     code = _execute(rundir, steps, yes=True, as_json=as_json, operator="demo", sim_effects=[], sim_truth=None)
+    if code == 0 and not as_json:
+        _demo_analysis(rundir)
     if not as_json:
         console.print(f"run directory: {rundir.path}", highlight=False)
-        console.print("open the .mcap in Foxglove (topics /phase, /drive1/state, /drive2/state, /events)",
-                      highlight=False)
+        console.print("open the .mcap in Foxglove (topics /phase, /drive1/state, /drive2/state, /fsm/wrench, "
+                      "/events)", highlight=False)
     raise typer.Exit(code)
+
+
+def _demo_analysis(rundir) -> None:
+    """The analysis of the demo's recording: aero loads per step, JSON and plots beside it."""
+    import json
+
+    from rig.analysis.loads import analyze_run
+    from rig.analysis.plots import write_plots
+    from rig.analysis.report import run_json
+
+    out = rundir.path / "analysis"
+    out.mkdir(exist_ok=True)
+    try:
+        loads = analyze_run(rundir.path / rundir.parts[-1])
+        plots = write_plots(loads, out)
+        (out / "analysis.json").write_text(json.dumps(run_json(loads, plots=[str(p) for p in plots]), indent=2))
+    except Exception as exc:  # noqa: BLE001 - the demo's run itself succeeded; say what the analysis hit
+        console.print(f"[yellow]analysis skipped: {exc}[/]", highlight=False)
+        return
+    console.print(f"analysis: {out / 'analysis.json'} and {len(plots)} plots in {out}", highlight=False)

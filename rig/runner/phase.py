@@ -43,12 +43,12 @@ def measured_phase_deg(a: AxisSample, b: AxisSample, counts_per_rev: float) -> f
 class PhaseEstimator:
     """α–β filter of the phase with the commanded speed difference as known input.
 
-    ``alpha`` weighs each new measurement (0.05: noise reduced about 6×, unknown changes followed with a
-    time constant of ~20 samples); ``beta`` follows a constant drift (two crystals tens of ppm apart).
+    ``alpha`` weighs each new measurement (0.03: noise reduced about 8×, unknown changes followed with a
+    time constant of ~33 samples); ``beta`` follows a constant drift (two crystals tens of ppm apart).
     ``lag_s`` models how the drive applies a new jog speed (its SF smoothing) as a first-order lag.
     """
 
-    def __init__(self, alpha: float = 0.05, beta: float | None = None, lag_s: float = 0.025) -> None:
+    def __init__(self, alpha: float = 0.03, beta: float | None = None, lag_s: float = 0.025) -> None:
         if not 0 < alpha <= 1:
             raise ValueError(f"estimator alpha must be in (0, 1], got {alpha}")
         self.alpha = alpha
@@ -64,9 +64,10 @@ class PhaseEstimator:
         self.drift_deg_s = 0.0
         self._t = None
 
-    def update(self, t_ns: float, measured_deg: float, commanded_rate_deg_s: float) -> float:
+    def update(self, t_ns: float, measured_deg: float, commanded_rate_deg_s: float, adapt_drift: bool = True) -> float:
         """Add a measurement at ``t_ns``; ``commanded_rate_deg_s`` = (speed1 − speed2) commanded since the
-        previous update, in °/s. Returns the filtered phase."""
+        previous update, in °/s. ``adapt_drift=False`` holds the drift estimate (during planned phase moves,
+        where the residual is the drive's transient, not the crystals' drift). Returns the filtered phase."""
         if self.phase_deg is None or self._t is None:
             self.phase_deg = measured_deg
             self._t = t_ns
@@ -84,7 +85,7 @@ class PhaseEstimator:
         pred = self.phase_deg + (u + self.drift_deg_s) * dt
         r = wrap_deg(measured_deg - pred)
         self.phase_deg = pred + self.alpha * r
-        if dt > 0:
+        if dt > 0 and adapt_drift:
             self.drift_deg_s += self.beta * r / dt
         return self.phase_deg
 

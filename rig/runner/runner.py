@@ -43,7 +43,7 @@ STATUS_EVERY = 5  # ticks between MF;MO; reads (fault detection latency ~ 5 tick
 RECORD_EVERY_S = 0.2  # telemetry batches; + the recorder's flush interval = the most a crash can lose
 FLUSH_INTERVAL_S = 0.3
 PHASE_SETTLE_NS = 200_000_000  # after a planned phase move, before its errors count
-RESPONSE_LAG_LOOP_S = 0.016  # ~1/KP[3] of the position loop with the report's gains (62.5 /s)
+RESPONSE_LAG_LOOP_S = 0.005  # ~1/KP[3] of the position loop with the report's gains (187.5 /s)
 
 
 def _raw_phase_layout():
@@ -454,7 +454,8 @@ class Runner:
                     self._buffer(f"/drive{i + 1}/state", now, t_host_ns=int(t_host), tm_us=tm, px_counts=px,
                                  vx_counts_s=vx, iq_a=iq, t_write_ns=r.t_write_ns, t_done_ns=r.t_done_ns)
                 raw = measured_phase_deg(samples[0], samples[1], self.cpr[0])
-                phase = self.estimator.update(samples[0].t_ns, raw, u_cmd_deg_s)
+                moving = not traj.done(now - PHASE_SETTLE_NS)
+                phase = self.estimator.update(samples[0].t_ns, raw, u_cmd_deg_s, adapt_drift=not moving)
                 # the phase can follow the planned path only through the drive's response lag
                 a_lag = 1.0 - math.exp(-dt / self.response_lag_s) if dt > 0 else 0.0
                 ref_path = traj.reference(now)

@@ -102,7 +102,7 @@ def test_true_phase_is_held_against_20_ppm_clock_skew(tmp_path):
     """The lock holds the true (simulator) phase, not just its own measurement."""
     import math
 
-    camp = {"name": "t", "steps": [{"f_hz": 4, "phs_deg": 7, "dwell_s": 4.0}], "ramp_hz_per_s": 8, "settle_s": 0.5}
+    camp = {"name": "t", "steps": [{"f_hz": 4, "phs_deg": 7, "dwell_s": 5.0}], "ramp_hz_per_s": 8, "settle_s": 0.5}
     runner, session = make(tmp_path, camp)
     rt = session.sim.runtime
     truth = []
@@ -113,8 +113,9 @@ def test_true_phase_is_held_against_20_ppm_clock_skew(tmp_path):
     result = runner.run()
     session.close()
     assert result.ok
-    # the dwell: after ramp (0.5 s) + settle (0.5 s) + phase move and its settling (~1 s)
-    errs = [abs(p - 7.0) for t, p in truth if 2.0e9 < t - t0 < 5.0e9]
+    # the constant-speed part as bench/phase_accuracy.py defines it: after the ramp (0.5 s), the settling
+    # (0.5 s) and 2 s for the initial phase move (made during the ramp) to settle
+    errs = [abs(p - 7.0) for t, p in truth if 3.0e9 < t - t0 < 6.0e9]
     assert len(errs) > 100
     assert max(errs) < 0.05
 
