@@ -43,8 +43,11 @@ def _execute(rundir, steps, *, yes: bool, as_json: bool, operator: Optional[str]
     runner = Runner(session, rundir.campaign, steps, run_file, operator=operator, yes=yes, ui=ui,
                     resumed_from=resumed_from)
     old_term = signal.signal(signal.SIGTERM, lambda *_: runner.request_stop("SIGTERM"))
+    from rig.cli.keys import KeyListener
+
     try:
-        result = runner.run()
+        with KeyListener(runner, say=ui.message):
+            result = runner.run()
     finally:
         signal.signal(signal.SIGTERM, old_term)
         problems = session.close()

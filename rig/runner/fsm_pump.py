@@ -20,7 +20,7 @@ from drivers.fsm import DaqError, FsmReader, Ranges, load_calibration
 class FsmPump:
     def __init__(self, source: Any, *, calibration_file=None, tare=None, block_s: float = 0.05,
                  virtual: bool = False, force_range_n: float | None = None,
-                 torque_range_nm: float | None = None) -> None:
+                 torque_range_nm: float | None = None, fallback_rate_hz: float = 5000.0) -> None:
         self.source = source
         cal = load_calibration(calibration_file)
         if force_range_n is not None or torque_range_nm is not None:
@@ -32,7 +32,10 @@ class FsmPump:
         self.calibration = cal
         self.over_range: str | None = None
         self.reader = FsmReader(source, self.calibration, tare=tare, on_over_range=self._on_over_range)
-        self.block = max(1, int(round(source.rate_hz * block_s)))
+        rate = getattr(source, "rate_hz", None)
+        if rate is None or not rate > 0:  # a socket source learns its rate from the first frame
+            rate = fallback_rate_hz
+        self.block = max(1, int(round(rate * block_s)))
         self.virtual = virtual and hasattr(source, "read_available")
         self._q: queue.Queue = queue.Queue()
         self._stop = threading.Event()

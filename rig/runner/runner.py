@@ -272,7 +272,8 @@ class Runner:
         safety = self.cfg.safety
         return FsmPump(self.s.daq, calibration_file=self.cfg.fsm.calibration, tare=tare,
                        block_s=self.cfg.fsm.block_s, virtual=getattr(self.clock, "virtual", False),
-                       force_range_n=safety.force_range_n, torque_range_nm=safety.torque_range_nm)
+                       force_range_n=safety.force_range_n, torque_range_nm=safety.torque_range_nm,
+                       fallback_rate_hz=self.cfg.fsm.rate_hz)
 
     # -------------------------------------------------------------- main
     def run(self) -> RunResult:

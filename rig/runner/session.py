@@ -89,7 +89,7 @@ def _open_hardware(cfg: RigConfig) -> RigSession:
 
         if not cfg.fsm.socket:
             raise SessionError("fsm.source is 'socket' but fsm.socket (host:port) is not set")
-        daq = SocketDaqSource.from_address(cfg.fsm.socket)
+        daq = SocketDaqSource.from_address(cfg.fsm.socket, rate_hz=cfg.fsm.rate_hz)
     elif cfg.fsm.source == "sim":
         notes.append("fsm.source 'sim' needs backend 'sim'; recording without the force sensor")
     return RigSession(cfg, clock, drives, daq=daq, notes=notes)

@@ -135,3 +135,17 @@ def test_sigkill_mid_run_then_salvage_loses_at_most_half_a_second(tmp_path):
     # the recording uses the host's monotonic clock (same clock as t_kill, same machine)
     lost_s = (t_kill - last) * 1e-9
     assert 0 <= lost_s <= 0.5 + 0.02, lost_s  # batches of 0.2 s + flush every 0.3 s, + one tick
+
+
+def test_tare_measures_the_simulated_setup_at_rest(tmp_path):
+    from drivers.fsm import load_tare
+
+    out = tmp_path / "tare.yaml"
+    r = CliRunner().invoke(app, ["tare", "--seconds", "0.5", "--out", str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    t = load_tare(out)
+    # at rest the sensor carries the set-up's weight: a clearly negative Fz (N), small noise
+    assert t.mean[2] < -1.0 and all(s < 0.05 for s in t.std[:3])
+    assert json.loads(r.stdout)["file"] == str(out)
+    r2 = CliRunner().invoke(app, ["tare", "--seconds", "0"])
+    assert r2.exit_code == 2 and "--seconds" in r2.output

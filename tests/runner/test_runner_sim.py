@@ -241,3 +241,61 @@ def test_unusable_output_directory_is_a_clear_error(tmp_path):
     rig = load_rig(experiment_file("sim_rig.yaml"))
     with pytest.raises(RunDirError, match="cannot create the output directory .*--out"):
         RunDir.create(blocker / "runs", parse_campaign(CAMPAIGN), rig)
+
+
+def test_over_current_on_the_rig_ends_safely(tmp_path):
+    # a continuous-current limit below what 4 Hz needs against the report's damping (3.6 A): the drive's own
+    # clamp (CL[1], written from safety) starves the loop and the drive trips on its position error
+    runner, session = make(tmp_path, continuous_current_a=2.0, peak_duration_s=0.3)
+    result = runner.run()
+    session.close()
+    assert result.exit_reason.startswith("drive fault on drive") and "position_error" in result.exit_reason
+    assert_safe_end(session, result)
+
+
+def test_over_current_interlock_logic():
+    """The host-side check, for a drive whose own clamp failed: |IQ| above the continuous limit for longer
+    than the peak duration, or above the peak limit at once."""
+    from rig.config import SafetyConfig
+    from rig.runner.interlocks import DriveReading, OverCurrent
+
+    lock = OverCurrent(SafetyConfig(continuous_current_a=5.0, peak_current_a=10.0, peak_duration_s=1.0))
+    hi = [DriveReading("drive1", 0, 0.0, 6.0), DriveReading("drive2", 0, 0.0, 1.0)]
+    assert lock.check(0, hi, None, False) is None
+    assert lock.check(900_000_000, hi, None, False) is None
+    why = lock.check(1_100_000_000, hi, None, False)
+    assert why and why.startswith("over-current on drive1") and "continuous limit 5 A" in why
+    lock2 = OverCurrent(SafetyConfig())
+    assert lock2.check(0, [DriveReading("drive2", 0, 0.0, -10.5)], None, False).startswith("over-current on drive2")
+    assert lock2.check(0, [DriveReading("drive2", 0, 0.0, 4.9)], None, False) is None
+
+
+def test_keyboard_pause_holds_the_step_and_q_aborts(tmp_path):
+    from rig.cli.keys import handle_key
+
+    runner, session = make(tmp_path)
+    rt = session.sim.runtime
+    t_start = rt.t_ns
+    events = []
+
+    def hook(r):
+        t = (r.t_ns - t_start) * 1e-9
+        if not events and t > 1.2:  # step 0's dwell: pause
+            events.append(handle_key("p", runner))
+        elif len(events) == 1 and t > 4.0:  # far past step 0's 1 s dwell: still in step 0? then resume
+            events.append(("step during pause", len(runner_steps_done())))
+            events.append(handle_key("P", runner))
+        elif len(events) == 3 and t > 5.0:
+            events.append(handle_key("q", runner))
+
+    def runner_steps_done():
+        return [s for s in RunManifest.load(manifest_path_for(tmp_path / "run.mcap")).steps]
+
+    rt.add_step_hook(hook)
+    result = runner.run()
+    session.close()
+    assert events[0].startswith("paused") and events[2] == "resumed"
+    assert events[1] == ("step during pause", 0)  # no step finished while paused
+    assert result.exit_reason == "aborted by the operator (q)" and result.motors_off
+    assert handle_key("x", runner) is None
+    assert_safe_end(session, result)

@@ -14,13 +14,16 @@ from sim_backends.simrig import SimRigConfig, SimulatedRig
 
 
 def make_rig(mode: str, config: SimRigConfig | None = None) -> SimulatedRig:
-    config = config or SimRigConfig(n_drives=2, baud=115200)
+    config = config or SimRigConfig(n_drives=2, baud=115200, plant="coupled" if mode == "pty-coupled" else "rigid")
     if mode == "inprocess":
         return SimulatedRig.in_process(config)
     return SimulatedRig.on_ptys(config)
 
 
-@pytest.fixture(params=["inprocess", pytest.param("pty", marks=pytest.mark.pty)])
+# the driver suite against: the in-process simulator, the simulator on ptys, and the whole simulated rig
+# (coupled two-crank + wing plant) on ptys
+@pytest.fixture(params=["inprocess", pytest.param("pty", marks=pytest.mark.pty),
+                        pytest.param("pty-coupled", marks=pytest.mark.pty)])
 def sim_mode(request) -> str:
     return request.param
 
