@@ -261,6 +261,13 @@ class Runner:
             raise StartupError("refusing to start: " + "; ".join(problems))
         return warnings
 
+    def _tare_dict(self) -> dict | None:
+        if self.cfg.fsm.tare is None or not Path(self.cfg.fsm.tare).exists():
+            return None
+        from drivers.fsm import load_tare
+
+        return load_tare(self.cfg.fsm.tare).to_dict()
+
     def _make_fsm(self) -> "FsmPump | None":
         if self.s.daq is None:
             return None
@@ -300,6 +307,7 @@ class Runner:
                 "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 "clock": "virtual" if getattr(clock, "virtual", False) else "monotonic",
                 "resumed_from_step": self.resumed_from,
+                "tare": self._tare_dict(),
                 **self.metadata,
             }
             rec = RunRecorder(self.run_file, metadata=meta, clock=clock, flush_interval_s=FLUSH_INTERVAL_S)
@@ -479,6 +487,7 @@ class Runner:
                 self._poll_fsm(rec)
                 self.n_ticks += 1
                 if now - self._last_record_ns >= RECORD_EVERY_S * 1e9:
+                    self._record_clock_maps(rec, now)
                     self._flush_buffers(rec)
                     self._last_record_ns = now
                     self.ui.update({"step": step, "state": state, "f_cmd": f_cmd, "phase": phase, "error": err,
@@ -565,6 +574,17 @@ class Runner:
             cols = {k: np.array([r[1][k] for r in rows]) for k in keys}
             rec.write_samples(topic, t, cols)
             rows.clear()
+
+    def _record_clock_maps(self, rec, now: int) -> None:
+        """Each drive's TM -> host mapping as the schema says (t_host_ns = offset_ns + tm_ns·(1 + skew_ppm·1e-6),
+        TM unwrapped), so any stream can be re-aligned afterwards."""
+        for i, m in enumerate(self.maps):
+            f = m.fit
+            if f is None:
+                continue
+            # offset_ns: host time at TM = 0 of the unwrapped counter
+            self._buffer(f"/clock/drive{i + 1}", now, offset_ns=int(f.offset_ns - f.ns_per_us * f.tm_ref_us),
+                         skew_ppm=f.skew_ppm, residual_ns=f.residual_ns)
 
     def _record_step(self, rec, step: Step, state: str, **extra) -> None:
         obj: dict[str, Any] = {"index": step.index, "state": state, "frequency_hz": step.f_hz,

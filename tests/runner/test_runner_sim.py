@@ -91,6 +91,15 @@ def test_campaign_finishes_phase_locked_and_recorded(tmp_path):
     assert abs(ph["measured_deg"][-len(ph["t_ns"]) // 10:].mean() - 7.0) < 0.5  # the end is at 7°
     man = RunManifest.load(manifest_path_for(result.run_file))
     assert man.status == "finished" and man.finished_indices == {0, 1, 2}
+    # each drive's TM -> host map is recorded: it puts the drive's TM back on the host clock within 1 ms
+    # (the simulated drives' crystals are -10 and +10 ppm off)
+    for i in (1, 2):
+        cm = topics[f"/clock/drive{i}"]
+        st = topics[f"/drive{i}/state"]
+        tm_ns = float(st["tm_us"][-1]) * 1000.0  # the simulated counters do not wrap within this run
+        host = cm["offset_ns"][-1] + tm_ns * (1 + cm["skew_ppm"][-1] * 1e-6)
+        assert abs(host - st["t_host_ns"][-1]) < 1e6
+        assert abs(abs(cm["skew_ppm"][-1]) - 10.0) < 3.0
     assert_safe_end(session, result)
     summary = result.as_dict()
     assert {"run_file", "exit_reason", "steps"} <= set(summary)
