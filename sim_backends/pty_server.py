@@ -28,11 +28,15 @@ _BAUD_CONSTANTS = {
 class PtyDriveServer:
     """One simulated drive on one pty. ``start()``, then give ``path`` to the client; ``stop()`` to end."""
 
-    def __init__(self, link: WireLink, *, poll_s: float = 0.0005) -> None:
+    def __init__(self, link: WireLink, *, poll_s: float = 0.0005, usb_frame_s: float = 0.001) -> None:
         if link.clock is None or getattr(link.clock, "virtual", False):
             raise ValueError("a pty server runs on the wall clock: build its link with drivers.clock.RealClock()")
         self.link = link
         self._poll_s = poll_s
+        # USB-serial adapters hand received bytes to the host in frames (latency timer, typically 1 ms): the
+        # server writes what has arrived at most once per frame, so the client wakes per frame, not per byte
+        self._frame_ns = int(usb_frame_s * 1e9)
+        self._last_write_ns = 0
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)
         tty.setraw(self._master)
@@ -71,6 +75,11 @@ class PtyDriveServer:
             while not self._stop.is_set():
                 now = clock.now_ns()
                 nxt = self.link.next_arrival_ns()
+                last = self.link.last_queued_arrival_ns()
+                if nxt is not None and last is not None:
+                    # wait for the frame to end, but not past the end of what is queued (the adapter's buffer
+                    # also goes out when the line falls quiet)
+                    nxt = max(nxt, min(self._last_write_ns + self._frame_ns, last))
                 if nxt is not None and nxt <= now:
                     timeout = 0.0
                 elif nxt is not None:
@@ -87,11 +96,16 @@ class PtyDriveServer:
                         self.link.host_write(data, clock.now_ns(), self.host_baud())
                 if not self.link.connected:
                     continue
+                now = clock.now_ns()
+                last = self.link.last_queued_arrival_ns()
+                if now < self._last_write_ns + self._frame_ns and (last is None or now < last):
+                    continue
                 try:
-                    out = self.link.pop_ready(clock.now_ns())
+                    out = self.link.pop_ready(now)
                 except LinkDisconnected:
                     continue
                 if out:
                     os.write(master, out)
+                    self._last_write_ns = now
         except BaseException as exc:  # pragma: no cover - reported to the owner
             self.error = exc

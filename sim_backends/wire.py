@@ -186,6 +186,11 @@ class WireLink:
                 n += 1
             return n
 
+    def last_queued_arrival_ns(self) -> int | None:
+        """When the last byte now queued towards the host arrives (None: nothing queued)."""
+        with self._lock:
+            return self._to_host[-1][0] if self._to_host else None
+
     def next_arrival_ns(self) -> int | None:
         """When the next byte reaches the host, or (bytes still on their way to the drive) when the
         simulation must next be looked at; None when the line is idle."""
