@@ -14,7 +14,6 @@ recording flushed and closed, the manifest updated, and one line saying why.
 
 from __future__ import annotations
 
-import json
 import math
 import platform
 import subprocess
@@ -22,7 +21,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 

@@ -10,7 +10,6 @@ from hypothesis import strategies as st
 from rig.control.pid_design import (
     DesignError,
     DesignPlant,
-    ParallelPid,
     SeriesPid,
     design_series,
     parallel_to_series,

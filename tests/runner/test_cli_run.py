@@ -18,7 +18,7 @@ from rig.campaign import expand
 from rig.cli import app
 from rig.cli.run_cmds import experiment_file
 from rig.config import load_rig, parse_campaign
-from rig.recorder import RunManifest, manifest_path_for, read_topics
+from rig.recorder import read_topics
 from rig.runner.rundir import RunDir
 from rig.runner.runner import Runner
 from rig.runner.session import open_session

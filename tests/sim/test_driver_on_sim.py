@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from drivers.elmo import ElmoConnectionError, ElmoDrive, ElmoError, probe
+from drivers.elmo import ElmoConnectionError, ElmoError, probe
 from drivers.elmo import codes
 from sim_backends.simrig import SimRigConfig, SimulatedRig
 from sim_backends.whistle.config import WhistleConfig
