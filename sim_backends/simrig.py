@@ -125,12 +125,16 @@ class SimulatedRig:
     @classmethod
     def in_process(cls, config: SimRigConfig | None = None, clock: Clock | None = None,
                    plant: Plant | None = None, name: str | None = None) -> "SimulatedRig":
-        """Drives reachable as ``elmosim://NAME/driveK`` in this process; virtual clock by default."""
+        """Drives reachable as ``elmosim://NAME/driveK`` in this process; virtual clock by default. On a real
+        clock a ticker keeps the simulation at real time between the host's requests (``tick_s`` = 1 ms)."""
         config = config or SimRigConfig()
         rig = cls(config, clock or VirtualClock(), plant)
         base = name or f"rig{id(rig):x}"
         for link, drive in zip(rig.links, rig.runtime.drives):
             rig.urls.append(registry.register(link, f"{base}/{drive.config.name}"))
+        if not getattr(rig.clock, "virtual", False):
+            rig._ticker = threading.Thread(target=rig._tick, args=(0.001,), name="sim-ticker", daemon=True)
+            rig._ticker.start()
         return rig
 
     @classmethod
@@ -174,8 +178,12 @@ class SimulatedRig:
         return src
 
     def _tick(self, tick_s: float) -> None:
+        rt = self.runtime
         while not self._stop.wait(tick_s):
-            self.runtime.advance_to_now()
+            now = self.clock.now_ns()
+            # bytes that reached a drive by now first (true-time order), then the plant up to now
+            rt.run_events(now)
+            rt.advance_to(now)
 
     # ------------------------------------------------------------------ life cycle
     def close(self) -> None:
