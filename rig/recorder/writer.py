@@ -171,10 +171,10 @@ class RunRecorder:
                     self._add_proto(topic, layout)
             self._w.flush()
         except OSError as exc:
-            self._file.close()
+            self._discard_unstarted()
             raise self._io_error(exc, "starting") from None
         except BaseException:
-            self._file.close()
+            self._discard_unstarted()
             raise
         self._last_flush_ns = self._clock.now_ns()
         self.flush_count = 0
@@ -183,6 +183,18 @@ class RunRecorder:
         if background_flush if background_flush is not None else not getattr(self._clock, "virtual", False):
             self._thread = threading.Thread(target=self._flusher, name=f"recorder-flush:{self.path.name}", daemon=True)
             self._thread.start()
+
+    def _discard_unstarted(self) -> None:
+        """The file could not even get its header and metadata: remove it rather than leave a half-written
+        file behind (DESIGN §5)."""
+        try:
+            self._file.close()
+        except OSError:
+            pass
+        try:
+            self.path.unlink()
+        except OSError:
+            pass
 
     # ---- context manager ----------------------------------------------------------------------------
     def __enter__(self) -> "RunRecorder":

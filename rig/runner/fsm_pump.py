@@ -35,6 +35,7 @@ class FsmPump:
         rate = getattr(source, "rate_hz", None)
         if rate is None or not rate > 0:  # a socket source learns its rate from the first frame
             rate = fallback_rate_hz
+        self.rate_hz = float(rate)
         self.block = max(1, int(round(rate * block_s)))
         self.virtual = virtual and hasattr(source, "read_available")
         self._q: queue.Queue = queue.Queue()
@@ -47,8 +48,22 @@ class FsmPump:
         if self.over_range is None:
             self.over_range = f"FSM over range: {summary.describe()}"
 
+    def check_at_rest(self, seconds: float = 0.1) -> str | None:
+        """Before anything moves: read one block of the sensor (synchronously) and say if it is over range
+        (a load on the set-up, a loose cable on an input). Starts the acquisition; ``start`` continues it."""
+        self._start_source()
+        n = max(1, int(round(self.rate_hz * seconds)))
+        blk = self.reader.read_block(n, timeout_s=max(1.0, 4 * seconds))
+        self.samples += blk.n
+        return self.over_range
+
+    def _start_source(self) -> None:
+        if not getattr(self, "_source_started", False):
+            self.source.start()
+            self._source_started = True
+
     def start(self) -> None:
-        self.source.start()
+        self._start_source()
         if not self.virtual:
             self._thread = threading.Thread(target=self._run, name="fsm", daemon=True)
             self._thread.start()

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.elmo import Command, ElmoConnectionError, ElmoError, ElmoException, ElmoTimeout
+from drivers.elmo import Command, ElmoConnectionError, ElmoError, ElmoException, ElmoTimeout, codes
 from drivers.elmo.drive import transact_concurrently
 from drivers.units import counts_to_deg, hz_to_counts_per_s
 from rig.campaign import Step, estimated_duration_s, operator_change
@@ -256,6 +256,14 @@ class Runner:
             warnings.append("no force sensor: recording drives and phase only")
         if self.s.daq is not None and self.cfg.fsm.tare is None:
             warnings.append("no tare file (fsm.tare): forces include the setup's weight; run `rig tare` first")
+        if self.fsm is not None and not problems:
+            try:
+                over = self.fsm.check_at_rest(0.1)
+            except Exception as exc:  # noqa: BLE001 - a DAQ that does not deliver is a failed check
+                problems.append(f"force sensor: no data at start-up ({exc})")
+            else:
+                if over:
+                    problems.append(f"{over} with the set-up at rest (a load on it, or a loose input?)")
         if problems:
             raise StartupError("refusing to start: " + "; ".join(problems))
         return warnings
@@ -293,8 +301,8 @@ class Runner:
         fault = False
         t_run0 = clock.now_ns()
         try:
-            warnings = self.startup_checks()
             self.fsm = self._make_fsm()
+            warnings = self.startup_checks()
             meta = {
                 "rig": self.cfg.model_dump(mode="json"),
                 "campaign": self.camp.model_dump(mode="json"),
@@ -428,16 +436,9 @@ class Runner:
                 results = transact_concurrently([(self.d1, lines[0]), (self.d2, lines[1])])
                 readings: list[DriveReading] = []
                 samples: list[AxisSample] = []
+                self._raise_for(results)
                 for i, r in enumerate(results):
                     name = self.cfg.drives[i].name
-                    if isinstance(r, ElmoConnectionError):
-                        raise RunAbort(f"serial loss on {name}: {r.reason}")
-                    if isinstance(r, ElmoTimeout):
-                        raise RunAbort(f"serial loss on {name}: no reply within {r.timeout_s * 1000:.0f} ms")
-                    if isinstance(r, ElmoError):
-                        raise RunAbort(self._explain_refusal(i, r))
-                    if isinstance(r, ElmoException):
-                        raise RunAbort(f"serial error on {name}: {r}")
                     sent_jv[i] = jv[i]
                     tm = int(r["TM"])
                     # the drive read TM when the "TM;" terminator (byte 6 of the line) reached it; the PX query
@@ -510,7 +511,7 @@ class Runner:
             self.ui.step_done(summ)
             prev_step = step
         # graceful ramp down
-        self._ramp_down(f_cmd, trim)
+        self._ramp_down(f_cmd, trim, rec)
         rec.write_json("/campaign", clock.now_ns(), {"name": camp.name, "state": "finished",
                                                      "n_steps": len(self.steps), "steps_done": len(summaries)})
 
@@ -525,28 +526,61 @@ class Runner:
             return f"drive fault on {name}: {mf}; it then refused {err.command!r} (EC {err.code}: {err.meaning})"
         return f"drive fault on {name}: {err}"
 
-    def _ramp_down(self, f_cmd: float, trim: float) -> None:
+    def _raise_for(self, results) -> None:
+        """A drive's failed line ends the run with a reason that names the drive and the cause."""
+        for i, r in enumerate(results):
+            name = self.cfg.drives[i].name
+            if isinstance(r, ElmoConnectionError):
+                raise RunAbort(f"serial loss on {name}: {r.reason}")
+            if isinstance(r, ElmoTimeout):
+                raise RunAbort(f"serial loss on {name}: no reply within {r.timeout_s * 1000:.0f} ms")
+            if isinstance(r, ElmoError):
+                raise RunAbort(self._explain_refusal(i, r))
+            if isinstance(r, ElmoException):
+                raise RunAbort(f"serial error on {name}: {r}")
+
+    def _ramp_down(self, f_cmd: float, trim: float, rec=None) -> None:
+        """Both cranks down to rest at the campaign's ramp rate — with the loop's checks: stop requests,
+        drive faults, currents and the force sensor stay watched (and recorded) all the way down."""
         clock = self.clock
         ramp = self.camp.ramp_hz_per_s
         tick_ns = int(1e9 / self.camp.telemetry_hz)
         last = clock.now_ns()
+        k = 0
         while f_cmd > 0:
             now = clock.now_ns()
+            if self._stop_request:
+                raise RunAbort(self._stop_request, fault=False)
+            if self.fsm_over_range:
+                raise RunAbort(self.fsm_over_range)
             f_cmd = max(0.0, f_cmd - ramp * (now - last) * 1e-9)
             last = now
-            trim *= 0.9
             jv = [int(round(hz_to_counts_per_s(f_cmd, c) * d)) for c, d in zip(self.cpr, self.dirs)]
-            res = transact_concurrently([(self.d1, [Command("JV", None, jv[0]), Command("BG")]),
-                                         (self.d2, [Command("JV", None, jv[1]), Command("BG")])])
-            for i, r in enumerate(res):
-                if isinstance(r, ElmoException):
-                    raise RunAbort(f"serial error on {self.cfg.drives[i].name} while ramping down: {r}")
+            status_tick = k % STATUS_EVERY == 0
+            k += 1
+            lines = []
+            for i in range(2):
+                line = [Command("PX"), Command("VX"), Command("IQ")]
+                if status_tick:
+                    line += [Command("MF"), Command("MO")]
+                lines.append(line + [Command("JV", None, jv[i]), Command("BG")])
+            res = transact_concurrently([(self.d1, lines[0]), (self.d2, lines[1])])
+            self._raise_for(res)
+            readings = [DriveReading(self.cfg.drives[i].name, int(r["PX"]), float(r["VX"]), float(r["IQ"]),
+                                     int(r["MF"]) if status_tick else None, int(r["MO"]) if status_tick else None)
+                        for i, r in enumerate(res)]
+            for lock in self.interlocks:
+                why = lock.check(now, readings, None, False)
+                if why:
+                    raise RunAbort(why)
+            if rec is not None:
+                self._poll_fsm(rec)
             clock.sleep_until_ns(now + tick_ns)
 
     def _operator_settings(self, rec, step: Step, change: dict, f_cmd: float, sent_jv: list[int]):
         """Bring the wing to rest, have the operator set wind speed / pitch, record the answer."""
         if f_cmd > 0:
-            self._ramp_down(f_cmd, 0.0)
+            self._ramp_down(f_cmd, 0.0, rec)
             sent_jv[0] = sent_jv[1] = 0
         text = ", ".join(f"{k} = {v:g}" for k, v in change.items())
         if self.camp.operator.prompt and not self.yes:
@@ -613,8 +647,18 @@ class Runner:
     def _shutdown(self, rec, fault: bool, reason: str) -> tuple[list[str], bool | None]:
         """ST then MO=0 on both drives, each attempted whatever happened before; then the recording."""
         problems: list[str] = []
-        for d in self.s.drives:
-            problems += [f"{d.name}: {p}" for p in d.safe_off()]
+        # one line "ST;MO=0;" to both drives, written back to back: the drive executes both commands as they
+        # arrive (≈ 1.4 ms at 57600 baud), whether or not its reply comes back in time
+        res = transact_concurrently([(d, [Command("ST"), Command("MO", None, 0)]) for d in self.s.drives])
+        for d, r in zip(self.s.drives, res):
+            if isinstance(r, ElmoError) and r.command == "ST;" and r.code == codes.EC_MOTOR_MUST_BE_ON:
+                continue  # ST with the motor already off: MO=0 on the same line still ran
+            if isinstance(r, ElmoException):
+                # no (clean) reply: say MO=0 once more on its own (idempotent, retried by the driver)
+                try:
+                    d.motor_off()
+                except ElmoException as exc:
+                    problems.append(f"{d.name}: {exc}")
         motors_off: bool | None = True
         for d in self.s.drives:
             try:
