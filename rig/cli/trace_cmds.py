@@ -27,8 +27,8 @@ def trace(
     if axis_csv is None:
         if not runs:
             fail("give run recordings (RUN.mcap ...) or --axis-csv FILE.csv --input-gain G")
-        fail("tracing MCAP recordings needs the run loader (rig/analysis/run_data.py), which is not available yet; "
-             "use rig.analysis.trace.runs.trace_runs on arrays, or --axis-csv")
+        _trace_recordings(list(runs), out, as_json)
+        return
     if runs:
         fail("give either run recordings or --axis-csv, not both")
     if input_gain is None:
@@ -63,3 +63,40 @@ def trace(
     console.print(f"force: fit {ch['before']['nrmse_fit_pct']:.2f} % -> {ch['after']['nrmse_fit_pct']:.2f} %, "
                   f"rms {ch['before']['rms']:.4g} -> {ch['after']['rms']:.4g}")
     console.print(f"model file: {mf}")
+
+
+def _trace_recordings(runs: list[Path], out: Optional[Path], as_json: bool) -> None:
+    from rig.analysis.trace.recordings import finish_report, trace_recordings
+    from rig.analysis.trace.signals import TraceInputError
+
+    for p in runs:
+        if p.suffix.lower() != ".mcap":
+            fail(f"{p}: not a run recording; give RUN.mcap files (or --axis-csv FILE.csv for a one-axis CSV)")
+    if out is not None and out.exists() and not out.is_dir():
+        fail(f"--out: {out} exists and is not a directory; give a directory")
+    try:
+        rep, model = trace_recordings(runs)
+    except TraceInputError as exc:
+        fail(str(exc))
+    try:
+        rep = finish_report(rep, model, runs, out)
+    except OSError as exc:
+        fail(f"--out: cannot write into {out if out is not None else runs[0].parent}: {exc.strerror}")
+    if as_json:
+        print_json(rep)
+        return
+    for w in rep.get("warnings", []):
+        console.print(f"[yellow]warning:[/] {w}", highlight=False)
+    console.print(f"traced {len(rep['runs'])} step(s) of {len(runs)} recording(s)")
+    for e in rep["effects"]:
+        ps = ", ".join(f"{k} = {v:.6g}" + (f" ± {e['ci95'][k]:.2g}" if k in e["ci95"] else "")
+                       for k, v in e["parameters"].items())
+        console.print(f"effect {e['name']} ({e['target']}): {ps}", highlight=False)
+    if not rep["effects"]:
+        console.print("no effect found beyond the nominal model")
+    for nm, ch in rep["channels"].items():
+        console.print(f"{nm}: fit {ch['before']['nrmse_fit_pct']:.2f} % -> {ch['after']['nrmse_fit_pct']:.2f} %, "
+                      f"rms {ch['before']['rms']:.4g} -> {ch['after']['rms']:.4g}", highlight=False)
+    console.print(f"model file: {rep['model_file']}", highlight=False)
+    for p in rep.get("plots", []):
+        console.print(f"plot: {p}", highlight=False)

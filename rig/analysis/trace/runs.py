@@ -34,6 +34,8 @@ from rig.analysis.trace.select import fold_ids
 from rig.analysis.trace.signals import TraceInputError, derivatives, sample_rate_hz, sg_window, signal_bandwidth_hz
 
 WRENCH_NAMES = ("fx", "fy", "fz", "mx", "my", "mz")
+#: FSM channel weights are 1/max(RMS, this x the largest channel RMS)
+WEIGHT_FLOOR_FRACTION = 1e-3
 
 
 @dataclass
@@ -215,7 +217,7 @@ def aero_wrench_per_drag(model, phi, dphi) -> np.ndarray:
     from rig.model.kinematics import wing_kinematics
 
     wk = wing_kinematics(phi, model.geometry, dphi=dphi)
-    th, rate = wk.flap_rad, wk.flap_rate
+    th, rate = wk.flap_rad, wk.flap_rate_rad_s
     f = -rate * np.abs(rate)
     F = np.zeros((th.shape[0], 3))
     F[:, 1] = f * np.cos(th)
@@ -229,9 +231,13 @@ def aero_wrench_per_drag(model, phi, dphi) -> np.ndarray:
 
 
 def trace_runs(runs: list[RunArrays], model=None, *, n_blocks: int = 5, min_cv_gain: float = 0.02,
-               mask_fraction: float = 0.05, calibration=None) -> dict:
+               mask_fraction: float = 0.05, calibration=None, wrench_offsets: bool = False) -> dict:
     """Trace one or several runs. Returns the issue-§2 JSON (without ``model_file``) plus ``ranking`` and
-    ``diagnostics`` per channel group, and ``_signals`` (arrays for the plots; drop before printing)."""
+    ``diagnostics`` per channel group, and ``_signals`` (arrays for the plots; drop before printing).
+
+    ``wrench_offsets``: the nominal wrench gets an unknown constant per channel and run (refitted; reported as
+    ``nominal.setup_wrench``, the mean over runs), as recordings need (the set-up's weight on an untared sensor);
+    ``sensor_offset`` is then not a candidate (a constant is indistinguishable from the set-up's weight)."""
     from rig.model import RigModel
 
     if not runs:
@@ -258,7 +264,8 @@ def trace_runs(runs: list[RunArrays], model=None, *, n_blocks: int = 5, min_cv_g
         wm = [ids(p.phi, p.dphi, p.ddphi)[1] for p in P]
         Wm, Wmeas = np.concatenate(wm), np.concatenate([p.wrench for p in P])
         scale = Wmeas.std(axis=0)
-        scale = np.where(scale > 0, scale, 1.0)
+        # a channel the rig does not load (fx of a planar wing: numerically zero) must not get a huge weight
+        scale = np.maximum(scale, max(WEIGHT_FLOOR_FRACTION * float(scale.max()), 1e-12))
         st = lambda a: a.T.reshape(-1)
         wcol = np.repeat(1.0 / scale, Wm.shape[0])
         lib = wrench_library(model, P, wm, calibration)
@@ -266,11 +273,39 @@ def trace_runs(runs: list[RunArrays], model=None, *, n_blocks: int = 5, min_cv_g
             c.columns = c.columns * wcol[:, None]
         folds = np.concatenate([fold_ids(lens, n_blocks)] * 6)
         mask = np.ones(wcol.size, bool)
-        res = trace_residual(st(Wmeas) * wcol, st(Wm) * wcol, [], lib, mask, folds, min_cv_gain=min_cv_gain)
+        yw, yfix = st(Wmeas) * wcol, st(Wm) * wcol
+        if wrench_offsets:
+            # an unknown constant per channel and run: projected out (Frisch-Waugh-Lovell; the constants are
+            # unbounded, so the bounded fit of the other terms on demeaned data is the same least-squares problem)
+            lib = [c for c in lib if c.name != "sensor_offset"]
+            blk = np.repeat(np.arange(6), Wm.shape[0]) * len(lens) + np.tile(
+                np.repeat(np.arange(len(lens)), lens), 6)
+            mean_of = lambda v: _block_means(v, blk)
+            for c in lib:
+                c.columns = c.columns - mean_of(c.columns)
+            my = mean_of(yw)
+            nr = len(lens)
+            bm = np.bincount(blk, weights=yw - yfix, minlength=6 * nr) / np.maximum(np.bincount(blk, minlength=6 * nr), 1)
+            report["nominal"]["setup_wrench"] = {nm: float(np.mean(bm[i * nr:(i + 1) * nr]) * scale[i])
+                                                 for i, nm in enumerate(WRENCH_NAMES)}
+            res = trace_residual(yw - my, yfix - mean_of(yfix), [], lib, mask, folds, min_cv_gain=min_cv_gain)
+            res.before_pred = res.before_pred + my
+            res.after_pred = res.after_pred + my
+        else:
+            res = trace_residual(yw, yfix, [], lib, mask, folds, min_cv_gain=min_cv_gain)
         _collect(report, res, st(Wmeas) * wcol, "fsm", WRENCH_NAMES, unscale=np.repeat(scale, Wm.shape[0]))
     if not report["channels"]:
         raise TraceInputError("the runs hold neither motor currents nor an FSM wrench: nothing to trace")
     return report
+
+
+def _block_means(v: np.ndarray, blk: np.ndarray) -> np.ndarray:
+    """Each sample replaced by the mean of its block (``v`` (N,) or (N, k); ``blk`` (N,) small ints)."""
+    cnt = np.bincount(blk).astype(float)
+    cnt[cnt == 0] = 1.0
+    if v.ndim == 1:
+        return (np.bincount(blk, weights=v) / cnt)[blk]
+    return np.stack([(np.bincount(blk, weights=v[:, j]) / cnt)[blk] for j in range(v.shape[1])], axis=1)
 
 
 def _collect(report: dict, res: TraceResult, y: np.ndarray, group: str, names: tuple[str, ...],

@@ -1,0 +1,198 @@
+"""Run recordings (MCAP) -> :class:`~rig.analysis.trace.runs.RunArrays` for the run tracer (issue 6 §2).
+
+One ``RunArrays`` per campaign step (its analysis span from :mod:`rig.analysis.run_data`), on a uniform grid at
+the drive telemetry rate (the slowest stream; the run tracer needs one uniform time base):
+
+* ``phi_rad`` -- the *raw* crank angles from PX, ``rest_phi + direction * px * 2 pi / counts_per_rev`` (rest
+  angle from the model, counts per rev and direction from the recorded rig config), linearly interpolated from
+  each drive's ``t_host_ns`` onto the grid. The tracer differentiates them itself (Savitzky-Golay).
+* ``current_a`` -- the measured motor currents IQ, linearly interpolated onto the grid.
+* ``wrench`` -- the FSM wrench (N, Nm) as recorded (tared if the rig had a tare), low-passed zero-phase
+  (Butterworth order 4, ``sosfiltfilt``, cut-off 0.4 x the grid rate: anti-aliasing) and interpolated onto the
+  grid; None when the run has no ``/fsm/wrench``.
+
+The step's first and last samples where either drive's telemetry is missing are dropped.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy import signal
+
+from rig.analysis.trace.runs import RunArrays
+from rig.analysis.trace.signals import TraceInputError
+
+#: anti-alias cut-off of the wrench, as a fraction of the grid (telemetry) rate
+WRENCH_CUTOFF_FRACTION = 0.4
+#: fewer grid samples than this in a step: the step is skipped (with a warning)
+MIN_STEP_SAMPLES = 60
+
+
+def model_for_recording(run):
+    """The nominal model of a recording: the rig config's ``model_params`` file when it names one that exists,
+    else the default parameters. Returns ``(RigModel, source)``."""
+    from rig.model import RigModel, load_params
+
+    mp = run.rig.get("model_params")
+    if mp:
+        p = Path(mp)
+        if p.is_file():
+            return RigModel(load_params(p)), str(p)
+        run.warnings.append(f"model_params {mp} of the recorded rig config is not readable here: "
+                            f"using the default model parameters")
+    return RigModel(), "default"
+
+
+def _grid(run, t0_ns: int, t1_ns: int) -> np.ndarray:
+    fs = run.telemetry_rate_hz
+    if not math.isfinite(fs) or fs <= 0:
+        raise TraceInputError(f"{run.path}: the drive telemetry has fewer than 2 samples")
+    lo = max([t0_ns] + [int(run.drive(k)["t_ns"][0]) for k in (1, 2)])
+    hi = min([t1_ns] + [int(run.drive(k)["t_ns"][-1]) for k in (1, 2)])
+    if hi <= lo:
+        return np.zeros(0, np.int64)
+    dt_ns = 1e9 / fs
+    m = int((hi - lo) // dt_ns) + 1
+    return lo + np.round(np.arange(m) * dt_ns).astype(np.int64)
+
+
+def _interp(t_ns: np.ndarray, tx_ns: np.ndarray, x: np.ndarray) -> np.ndarray:
+    ref = int(tx_ns[0])
+    return np.interp((t_ns - ref).astype(np.float64), (tx_ns - ref).astype(np.float64), x)
+
+
+def _wrench_on(run, grid: np.ndarray, fs_grid_hz: float) -> np.ndarray | None:
+    if run.wrench is None:
+        return None
+    tw, w = run.wrench
+    # only the span (+ a margin for the filter transients) is filtered
+    margin = int(1e9)
+    sel = (tw >= grid[0] - margin) & (tw <= grid[-1] + margin)
+    tw, w = tw[sel], w[:, sel]
+    if tw.size < 16 or tw[0] > grid[0] or tw[-1] < grid[-1]:
+        return None
+    fs_w = float(1e9 / np.median(np.diff(tw)))
+    fc = WRENCH_CUTOFF_FRACTION * fs_grid_hz
+    if fc < 0.45 * fs_w and tw.size > 60:
+        sos = signal.butter(4, fc, btype="lowpass", fs=fs_w, output="sos")
+        w = signal.sosfiltfilt(sos, w, axis=1)
+    return np.stack([_interp(grid, tw, w[i]) for i in range(6)], axis=1)
+
+
+def runs_from_recording(run, model, *, use_wrench: bool = True) -> list[RunArrays]:
+    """One :class:`RunArrays` per step of a loaded recording (``rig.analysis.run_data.RunData``)."""
+    fs = run.telemetry_rate_hz
+    out: list[RunArrays] = []
+    for st in run.steps:
+        grid = _grid(run, st.t0_ns, st.t1_ns)
+        if grid.size < MIN_STEP_SAMPLES:
+            run.warnings.append(f"step {st.index} ({st.f_hz:g} Hz): only {grid.size} telemetry samples in its "
+                                f"analysis span (need {MIN_STEP_SAMPLES}): skipped")
+            continue
+        phi = np.empty((grid.size, 2))
+        cur = np.empty((grid.size, 2))
+        for k in (1, 2):
+            t, a = run.crank_angles(model.rest_phi, k)
+            phi[:, k - 1] = _interp(grid, t, a)
+            cur[:, k - 1] = _interp(grid, run.drive(k)["t_ns"], run.drive(k)["iq_a"])
+        wr = _wrench_on(run, grid, fs) if use_wrench else None
+        t_s = (grid - grid[0]).astype(np.float64) * 1e-9
+        out.append(RunArrays(t_s, phi, cur, wr, name=f"{Path(run.path).stem} step {st.index} ({st.f_hz:g} Hz, "
+                                                      f"{st.phs_deg:g} deg)"))
+    return out
+
+
+def trace_recordings(paths: list[str | Path], *, skip_s: float = 0.5, use_wrench: bool | None = None,
+                     **kw) -> tuple[dict, object]:
+    """Load the recordings, trace all their steps together. Returns ``(report, model)``; the report is
+    :func:`~rig.analysis.trace.runs.trace_runs`'s plus ``runs`` (names) and ``warnings``. ``use_wrench``: None =
+    only when every recording has an FSM wrench (else currents only, with a warning)."""
+    from rig.analysis.run_data import RunDataError, load_run
+    from rig.analysis.trace.runs import trace_runs
+
+    if not paths:
+        raise TraceInputError("no recordings given: give at least one RUN.mcap")
+    loaded = []
+    for p in paths:
+        try:
+            loaded.append(load_run(p, skip_s=skip_s))
+        except RunDataError as exc:
+            raise TraceInputError(str(exc)) from None
+    model, source = model_for_recording(loaded[0])
+    warnings: list[str] = []
+    have_fsm = [r.wrench is not None for r in loaded]
+    if use_wrench is None:
+        use_wrench = all(have_fsm)
+        if any(have_fsm) and not use_wrench:
+            warnings.append("not every recording has an FSM wrench (/fsm/wrench): tracing the motor currents only")
+    elif use_wrench and not all(have_fsm):
+        missing = [str(r.path) for r, h in zip(loaded, have_fsm) if not h]
+        raise TraceInputError(f"no FSM wrench (/fsm/wrench) in {', '.join(missing)}")
+    runs: list[RunArrays] = []
+    for r in loaded:
+        rr = runs_from_recording(r, model, use_wrench=use_wrench)
+        if use_wrench and any(x.wrench is None for x in rr):
+            raise TraceInputError(f"{r.path}: the FSM wrench does not cover every step's analysis span")
+        runs += rr
+        warnings += [f"{r.path.name}: {w}" for w in r.warnings]
+    if not runs:
+        raise TraceInputError("no step of the recordings has enough telemetry to trace "
+                              f"(need {MIN_STEP_SAMPLES} samples per step)")
+    kw.setdefault("wrench_offsets", True)
+    rep = trace_runs(runs, model, **kw)
+    rep["runs"] = [r.name for r in runs]
+    rep["model_source"] = source
+    rep["warnings"] = warnings
+    return rep, model
+
+
+def plot_run_residuals(signals: dict, out_png: str | Path) -> Path:
+    """Residuals (measured - model) before and after, per channel, over the stacked samples (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = []
+    for group in ("currents", "fsm"):
+        s = signals.get(group)
+        if s is None:
+            continue
+        k = len(s["names"])
+        n = s["y"].size // k
+        for i, nm in enumerate(s["names"]):
+            sl = slice(i * n, (i + 1) * n)
+            rows.append((nm, s["y"][sl] - s["before"][sl], s["y"][sl] - s["after"][sl]))
+    fig, ax = plt.subplots(len(rows), 1, figsize=(10, 1.6 * len(rows) + 0.6), squeeze=False)
+    for a, (nm, eb, ea) in zip(ax[:, 0], rows):
+        a.plot(eb, lw=0.5, label="before")
+        a.plot(ea, lw=0.5, label="after")
+        a.set_ylabel(nm + (" [A]" if nm.startswith("current") else ""))
+    ax[0, 0].legend(loc="upper right")
+    ax[-1, 0].set_xlabel("sample (steps stacked)")
+    fig.tight_layout()
+    p = Path(out_png)
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    return p
+
+
+def finish_report(rep: dict, model, paths: list[Path], out: Path | None) -> dict:
+    """Write the updated model file (``<stem>_traced_model.yaml`` in ``out``, else next to the first recording)
+    and, with ``out``, the residual plot; return the JSON-ready report (internal keys dropped)."""
+    from rig.analysis.trace.runs import updated_model_doc, write_model_file
+
+    first = Path(paths[0])
+    odir = out if out is not None else first.parent
+    odir.mkdir(parents=True, exist_ok=True)
+    doc = updated_model_doc(model, rep["effects"], rep.get("_chosen", []))
+    doc["traced_from"] = [str(p) for p in paths]
+    rep["model_file"] = str(write_model_file(doc, odir / f"{first.stem}_traced_model.yaml"))
+    if out is not None:
+        rep["plots"] = [str(plot_run_residuals(rep["_signals"], out / f"{first.stem}_residuals.png"))]
+    rep.pop("_signals", None)
+    rep.pop("_chosen", None)
+    return rep
