@@ -224,7 +224,8 @@ class _Parser:
             if k == e0:
                 raise CommandError(codes.EC_BAD_NUMBER_FORMAT, f"exponent without digits in {s[j:k]!r}")
         text = s[j:k]
-        if text == "." or (k < n and (s[k].isalpha() or s[k] == ".")):
+        mantissa = text.split("e")[0].split("E")[0]
+        if not any(ch.isdigit() for ch in mantissa) or (k < n and (s[k].isalpha() or s[k] == ".")):
             raise CommandError(codes.EC_BAD_NUMBER_FORMAT, f"badly formatted number {s[j:k + 1]!r}")
         if len(text) > MAX_NUMBER_CHARS:
             raise CommandError(codes.EC_TOO_LONG_NUMBER, f"number {text[:12]}... too long")

@@ -336,3 +336,11 @@ def test_random_expressions_give_a_value_or_an_error(expr):
     reply = out[len(expr) + 4:]
     assert reply == b";" or (len(reply) == 3 and reply.endswith(b"?;"))
     assert d.internal_errors == 0
+
+
+@pytest.mark.parametrize("expr", [".e0", ".E5", ".", ".e+1"])
+def test_numbers_without_mantissa_digits_are_badly_formatted(expr):
+    # found by hypothesis: '.e0' once escaped as an internal error instead of EC 162
+    d, rt, _ = make()
+    assert ec_of(d, f"PA={expr}".encode()) == codes.EC_BAD_NUMBER_FORMAT
+    assert d.internal_errors == 0
