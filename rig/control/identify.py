@@ -116,17 +116,21 @@ def modal_frequencies(Ac: np.ndarray, Bc: np.ndarray, C: np.ndarray) -> dict:
             out["w_r_low"], out["zeta_r_low"], out["w_r"], out["zeta_r"] = (
                 out["w_r"], out["zeta_r"], out["w_r_low"], out["zeta_r_low"])
     out["poles"] = [[float(z.real), float(z.imag)] for z in lam]
+    out.update(_antiresonance([(Ac, Bc[:, [k]], C[[k], :]) for k in range(min(2, Bc.shape[1]))]))
+    return out
+
+
+def _antiresonance(siso) -> dict:
+    """Mean frequency and damping of the lowest zero pair of each SISO (A, b, c) — the antiresonance."""
     ws, zs = [], []
-    for k in range(min(2, Bc.shape[1])):
-        z = transmission_zeros(Ac, Bc[:, [k]], C[[k], :])
+    for A, b, c in siso:
+        z = transmission_zeros(A, b, c)
         if z.size >= 2:
             z = z[np.argsort(np.abs(z))][:2]
             w, zeta = _pair([complex(z[0]), complex(z[1])])
             ws.append(w)
             zs.append(zeta)
-    out["w_ar"] = float(np.mean(ws)) if ws else None
-    out["zeta_ar"] = float(np.mean(zs)) if zs else None
-    return out
+    return {"w_ar": float(np.mean(ws)) if ws else None, "zeta_ar": float(np.mean(zs)) if zs else None}
 
 
 def transmission_zeros(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -164,16 +168,7 @@ def modal_frequencies_columns(cols) -> dict:
     poles and mode shapes from column 1, w_ar from the zeros of G11 (column 1) and G22 (column 2)."""
     (A1, B1, C1), (A2, B2, C2) = cols
     out = modal_frequencies(A1, B1, C1)
-    ws, zs = [], []
-    for A, B, C, row in ((A1, B1, C1, 0), (A2, B2, C2, 1)):
-        z = transmission_zeros(A, B, C[[row], :])
-        if z.size >= 2:
-            z = z[np.argsort(np.abs(z))][:2]
-            w, zeta = _pair([complex(z[0]), complex(z[1])])
-            ws.append(w)
-            zs.append(zeta)
-    out["w_ar"] = float(np.mean(ws)) if ws else None
-    out["zeta_ar"] = float(np.mean(zs)) if zs else None
+    out.update(_antiresonance([(A1, B1, C1[[0], :]), (A2, B2, C2[[1], :])]))
     return out
 
 
