@@ -31,6 +31,7 @@ from drivers.elmo.errors import (
     ElmoTimeout,
 )
 from drivers.elmo.protocol import (
+    ACTION_MNEMONICS,
     Command,
     ProtocolViolation,
     Reply,
@@ -44,6 +45,8 @@ DEFAULT_BAUD = 57600
 PROBE_BAUDS = (57600, 115200, 19200, 38400, 9600)
 # After a final reply that may be the error byte of a '<err>;?' reply, wait this many byte times for the '?'.
 SEMIQ_GRACE_BYTES = 3
+# Registers whose value is text; every other query answers a number (anything else is a garbled reply).
+TEXT_REGISTERS = frozenset({"VR"})
 # Error codes a corrupted byte can cause in a well-formed query: retried for idempotent lines only.
 NOISE_CODES = frozenset({codes.EC_COMMUNICATION, codes.EC_SYNTAX, codes.EC_BAD_COMMAND, codes.EC_BAD_NUMBER_FORMAT})
 
@@ -246,6 +249,13 @@ class ElmoDrive:
                     break
         t_done = self.clock.now_ns()
         self.stats.bytes_read += len(received)
+        for rep in parser.replies:
+            cmd = rep.command
+            if rep.error or "=" in cmd or cmd[:2].upper() in TEXT_REGISTERS or cmd[:2].upper() in ACTION_MNEMONICS:
+                continue
+            if isinstance(parse_value(rep.value), str):
+                raise ElmoProtocolError(f"garbled value {rep.value!r} for {cmd!r} (a number was expected)",
+                                        command_text, bytes(received), self.name)
         return parser.replies, f.t_write_ns, t_done
 
     def _read_some(self, command_text: str, received: bytearray, at_least: int = 1) -> bytes:
@@ -262,8 +272,15 @@ class ElmoDrive:
         terminator (the drive ignores an empty command), let the line go quiet, discard what arrived."""
         try:
             self.port.write(b";")
-            self.clock.sleep(max(0.002, 40 * self._byte_time_s))
-            self.port.reset_input_buffer()
+            quiet = max(0.002, 20 * self._byte_time_s)
+            give_up = self.clock.now_ns() + int(max(0.05, 400 * self._byte_time_s) * 1e9)
+            while True:
+                self.clock.sleep(quiet)
+                if not self.port.in_waiting:
+                    break  # nothing arrived for `quiet`: the line is idle
+                self.port.reset_input_buffer()
+                if self.clock.now_ns() >= give_up:
+                    break
         except (serial.SerialException, OSError):
             pass
 

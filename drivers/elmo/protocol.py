@@ -27,8 +27,9 @@ INT32_MAX = 2**31 - 1
 
 # Commands with side effects beyond setting a value: never re-sent blindly, even without "=".
 ACTION_MNEMONICS = frozenset({"BG", "ST", "SV", "LD", "RS", "XQ", "KL", "HX", "BH"})
-# Assignments that must never be repeated automatically (motion or persistent effects).
-NEVER_RESEND = frozenset({"BG", "PA", "PR", "MO", "JV", "SV", "TC", "PX", "SP", "UM", "BH"})
+# Assignments that must never be repeated automatically (motion, state changes, persistent effects).
+NEVER_RESEND = frozenset({"BG", "PA", "PR", "MO", "JV", "SV", "TC", "PX", "PY", "SP", "UM", "BH", "RR", "TM",
+                          "BT", "EO"})
 # Assignments that are safe to repeat: setting the same value twice has the same effect as once.
 SAFE_REPEAT_ASSIGN = {("MO", 0)}
 
@@ -51,11 +52,15 @@ class Command:
 
     @property
     def idempotent(self) -> bool:
-        """True when sending it twice is harmless, so a lost reply may be retried."""
+        """True when sending it twice is harmless, so a lost reply may be retried: queries, and assignments
+        of plain parameters (a gain, a limit, a profile value: setting it twice is setting it once) — never
+        an action (BG, ST, SV, ...) or an assignment that moves or changes state (PA, PR, JV, MO=1, UM, PX, TC)."""
         mn = self.mnemonic.upper()
         if self.value is None:
             return mn not in ACTION_MNEMONICS
-        return (mn, self.value) in SAFE_REPEAT_ASSIGN
+        if (mn, self.value) in SAFE_REPEAT_ASSIGN:
+            return True
+        return mn not in NEVER_RESEND and mn not in ACTION_MNEMONICS
 
 
 def format_value(value: Value) -> str:

@@ -60,6 +60,15 @@ class ClockMap:
         self._since_fit = 0
         self.fit: ClockFit | None = None
 
+    def plausible(self, tm_us: int, host_ns: int) -> bool:
+        """Does this TM fit the last pair (it must advance like the host clock, within 1 % + 20 ms)? A TM whose
+        digits were garbled on the line would otherwise fake a counter wrap and shift the whole map."""
+        if not self._tm:
+            return True
+        d_host = host_ns - self._host[-1]
+        d_tm_ns = ((int(tm_us) - self._tm[-1]) % TM_WRAP) * 1000
+        return abs(d_tm_ns - d_host) <= 0.01 * abs(d_host) + 20_000_000
+
     def add(self, tm_us: int, host_ns: int) -> int:
         """Add a pair; returns the unwrapped TM."""
         tm = self._unwrap(tm_us)

@@ -25,7 +25,15 @@ from typing import Any
 
 import numpy as np
 
-from drivers.elmo import Command, ElmoConnectionError, ElmoError, ElmoException, ElmoTimeout, codes
+from drivers.elmo import (
+    Command,
+    ElmoConnectionError,
+    ElmoError,
+    ElmoException,
+    ElmoProtocolError,
+    ElmoTimeout,
+    codes,
+)
 from drivers.elmo.drive import transact_concurrently
 from drivers.units import counts_to_deg, hz_to_counts_per_s
 from rig.campaign import Step, estimated_duration_s, operator_change
@@ -39,6 +47,9 @@ from rig.runner.session import RigSession
 
 TELEMETRY = ("PX", "TM", "VX", "IQ")
 STATUS_EVERY = 5  # ticks between MF;MO; reads (fault detection latency ~ 5 ticks)
+MAX_NOISY_TICKS = 5  # consecutive ticks with garbled/missing replies before the run ends
+PX_GATE_FRACTION = 0.25  # PX must advance as VX says to within this share of a tick's motion (+ PX_GATE_COUNTS)
+PX_GATE_COUNTS = 100
 RECORD_EVERY_S = 0.2  # telemetry batches; + the recorder's flush interval = the most a crash can lose
 FLUSH_INTERVAL_S = 0.3
 PHASE_SETTLE_NS = 200_000_000  # after a planned phase move, before its errors count
@@ -105,6 +116,7 @@ class RunResult:
     shutdown_problems: list[str] = field(default_factory=list)
     telemetry_hz: float = 0.0
     duration_s: float = 0.0
+    noisy_ticks: int = 0
 
     def as_dict(self) -> dict:
         return {
@@ -116,6 +128,7 @@ class RunResult:
             "shutdown_problems": self.shutdown_problems,
             "telemetry_hz": self.telemetry_hz,
             "duration_s": self.duration_s,
+            "noisy_ticks": self.noisy_ticks,
             "steps": [s.as_dict() for s in self.steps],
         }
 
@@ -206,6 +219,9 @@ class Runner:
         self._pause = False
         self.fsm_over_range: str | None = None
         self.fsm: FsmPump | None = None
+        self.noisy_ticks = 0  # ticks skipped for line noise (garbled or missing replies)
+        self._noise_run = 0
+        self._last_good: list[AxisSample] | None = None
         # telemetry buffers (flushed to the recorder every RECORD_EVERY_S)
         self._buf: dict[str, list] = {}
         self._last_record_ns = 0
@@ -360,6 +376,7 @@ class Runner:
             shutdown_problems=problems,
             telemetry_hz=self.n_ticks / duration if duration > 0 else 0.0,
             duration_s=duration,
+            noisy_ticks=self.noisy_ticks,
         )
 
     # -------------------------------------------------------------- the loop
@@ -436,7 +453,15 @@ class Runner:
                 results = transact_concurrently([(self.d1, lines[0]), (self.d2, lines[1])])
                 readings: list[DriveReading] = []
                 samples: list[AxisSample] = []
+                if self._line_noise(rec, results, now):
+                    # a garbled reply on a line with a motion update is not re-sent blindly: this tick is
+                    # skipped and the next one sends fresh absolute JVs (the drive may or may not have taken
+                    # the last ones)
+                    sent_jv = [None, None]
+                    clock.sleep_until_ns(now + tick_ns)
+                    continue
                 self._raise_for(results)
+                garbled = False
                 for i, r in enumerate(results):
                     name = self.cfg.drives[i].name
                     sent_jv[i] = jv[i]
@@ -444,6 +469,9 @@ class Runner:
                     # the drive read TM when the "TM;" terminator (byte 6 of the line) reached it; the PX query
                     # came three bytes earlier and reports the drive's latest loop sample before that
                     t_tm = r.t_write_ns + 6 * self.byte_ns[i]
+                    if not self.maps[i].plausible(tm, int(t_tm)):
+                        garbled = True  # a TM garbled on the line: it would fake a counter wrap
+                        break
                     tm_unwrapped = self.maps[i].add(tm, int(t_tm))
                     px, vx, iq = int(r["PX"]), float(r["VX"]), float(r["IQ"])
                     tm_px_query = tm_unwrapped - 3 * self.byte_ns[i] * 1e-3
@@ -462,7 +490,16 @@ class Runner:
                                                  int(r["MO"]) if status_tick else None))
                     self._buffer(f"/drive{i + 1}/state", now, t_host_ns=int(t_host), tm_us=tm, px_counts=px,
                                  vx_counts_s=vx, iq_a=iq, t_write_ns=r.t_write_ns, t_done_ns=r.t_done_ns)
-                raw = measured_phase_deg(samples[0], samples[1], self.cpr[0])
+                if not garbled:
+                    garbled = not self._px_consistent(samples)
+                raw = None if garbled else measured_phase_deg(samples[0], samples[1], self.cpr[0])
+                if raw is None:
+                    if self._count_noise(rec, "telemetry value out of line (garbled)"):
+                        sent_jv = [None, None]
+                        clock.sleep_until_ns(now + tick_ns)
+                        continue
+                    raise RunAbort(f"serial error: {MAX_NOISY_TICKS} ticks in a row with garbled telemetry")
+                self._noise_run = 0
                 moving = not traj.done(now - PHASE_SETTLE_NS)
                 phase = self.estimator.update(samples[0].t_ns, raw, u_cmd_deg_s, adapt_drift=not moving)
                 # the phase can follow the planned path only through the drive's response lag
@@ -525,6 +562,39 @@ class Runner:
         if mf is not None and not mf.ok:
             return f"drive fault on {name}: {mf}; it then refused {err.command!r} (EC {err.code}: {err.meaning})"
         return f"drive fault on {name}: {err}"
+
+    def _line_noise(self, rec, results, now: int) -> bool:
+        """True when this tick's only trouble is a garbled reply (line noise), fewer than
+        ``MAX_NOISY_TICKS`` times in a row: count it and carry on. A lost port, a drive's refusal or a run of
+        noisy ticks still ends the run (through ``_raise_for``)."""
+        bad = [r for r in results if isinstance(r, ElmoException)]
+        # only garbled replies: a missing reply (timeout) means the drive cannot be watched — that ends the run
+        if not bad or not all(isinstance(r, ElmoProtocolError) for r in bad):
+            return False
+        return self._count_noise(rec, str(bad[0]))
+
+    def _px_consistent(self, samples: list[AxisSample]) -> bool:
+        """Each drive's PX advances as its VX says since the last good tick (a digit garbled on the line makes
+        it jump by a power of ten; a real stall or push changes VX and PX together)."""
+        ok = True
+        if self._last_good is not None:
+            for prev, cur in zip(self._last_good, samples):
+                dt = (cur.t_ns - prev.t_ns) * 1e-9
+                expect = 0.5 * (prev.vx_counts_s + cur.vx_counts_s) * dt
+                if abs((cur.px_counts - prev.px_counts) - expect) > PX_GATE_FRACTION * abs(expect) + PX_GATE_COUNTS:
+                    ok = False
+        if ok:
+            self._last_good = samples
+        return ok
+
+    def _count_noise(self, rec, what: str) -> bool:
+        """Count a noisy tick; True while fewer than MAX_NOISY_TICKS came in a row (skip it and go on)."""
+        self._noise_run += 1
+        self.noisy_ticks += 1
+        if self._noise_run >= MAX_NOISY_TICKS:
+            return False
+        self._event(rec, "line_noise", f"tick skipped: {what}", level="warning")
+        return True
 
     def _raise_for(self, results) -> None:
         """A drive's failed line ends the run with a reason that names the drive and the cause."""

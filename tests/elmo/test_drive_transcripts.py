@@ -296,3 +296,16 @@ def test_transact_concurrently_reports_each_drives_error_and_releases_locks():
     assert r1["PX"] == 7
     assert isinstance(r2, ElmoError) and r2.code == 58
     assert not d1._lock.locked() and not d2._lock.locked()
+
+
+def test_plain_parameter_assignment_is_retried_after_a_garbled_echo():
+    # line noise turned the echo of SD's value into another number: the drive may have taken a wrong value,
+    # so the assignment (setting a parameter twice = once) is sent again; a motion command never is
+    d, port = drive_for([(b"SD=10000000;", b"SD=10000004;;"), ok(b";"), ok(b"SD=10000000;")])
+    d.set_profile(stop_decel_counts_s2=1e7)
+    assert port.finished and d.stats.retries == 1
+    from drivers.elmo.protocol import Command
+
+    assert Command("KP", 2, 150.0).idempotent and Command("ER", 3, 400).idempotent
+    for c in (Command("UM", None, 5), Command("PX", None, 0), Command("TC", None, 0.1), Command("RR", None, 2)):
+        assert not c.idempotent, c

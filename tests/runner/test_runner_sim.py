@@ -308,3 +308,21 @@ def test_keyboard_pause_holds_the_step_and_q_aborts(tmp_path):
     assert result.exit_reason == "aborted by the operator (q)" and result.motors_off
     assert handle_key("x", runner) is None
     assert_safe_end(session, result)
+
+
+def test_line_noise_is_ridden_out_and_counted(tmp_path):
+    """1e-4 of the bytes corrupted on both lines (issue 8's soak rate): garbled ticks are skipped (never a blind
+    re-send of a motion line; the next tick sends fresh absolute speeds), counted, and the campaign still
+    finishes phase-locked. (At 1e-3 a garbled JV that the drive *did* take kicks the phase by degrees before
+    the next tick corrects the speed, and the phase interlock ends the run.)"""
+    runner, session = make(tmp_path)
+    for link in session.sim.links:
+        link.set_faults(corrupt_prob=1e-4)
+    result = runner.run()
+    session.close()
+    assert result.exit_reason == "finished", result.exit_reason
+    assert result.noisy_ticks > 0 or sum(d.stats.retries for d in session.drives) > 0
+    assert sum(l.stats.corrupted for l in session.sim.links) >= 3
+    for s in result.steps:
+        assert s.phase_error_max_deg < 0.2
+    assert_safe_end(session, result)
