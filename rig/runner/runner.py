@@ -517,6 +517,7 @@ class Runner:
                 checked = state == "dwell" and traj.done(now - PHASE_SETTLE_NS)
                 if checked:
                     errs.append(err)
+                self._confirm_status(readings)
                 for lock in self.interlocks:
                     why = lock.check(now, readings, err, checked and camp.phase_strategy == "lock")
                     if why:
@@ -572,6 +573,20 @@ class Runner:
         if not bad or not all(isinstance(r, ElmoProtocolError) for r in bad):
             return False
         return self._count_noise(rec, str(bad[0]))
+
+    def _confirm_status(self, readings: list[DriveReading]) -> None:
+        """A motor failure or motor-off seen in telemetry is read again on its own before it ends the run: a
+        digit garbled on the line (MF;0; arriving as MF;4;) must not pass for a fault. A real fault is latched
+        in the drive and reads the same twice; a query that fails here counts as the fault."""
+        for i, rd in enumerate(readings):
+            if not (rd.mf or rd.mo == 0):
+                continue
+            d = self.s.drives[i]
+            try:
+                vals = d.read("MF", "MO")
+                rd.mf, rd.mo = int(vals["MF"]), int(vals["MO"])
+            except ElmoException:
+                pass  # keep what telemetry said: the check then ends the run
 
     def _px_consistent(self, samples: list[AxisSample]) -> bool:
         """Each drive's PX advances as its VX says since the last good tick (a digit garbled on the line makes
@@ -639,6 +654,7 @@ class Runner:
             readings = [DriveReading(self.cfg.drives[i].name, int(r["PX"]), float(r["VX"]), float(r["IQ"]),
                                      int(r["MF"]) if status_tick else None, int(r["MO"]) if status_tick else None)
                         for i, r in enumerate(res)]
+            self._confirm_status(readings)
             for lock in self.interlocks:
                 why = lock.check(now, readings, None, False)
                 if why:

@@ -10,6 +10,7 @@ command of a line does not affect the following ones.
 from __future__ import annotations
 
 import math
+from collections import deque
 import struct
 import threading
 from typing import TYPE_CHECKING
@@ -32,6 +33,9 @@ _WHITESPACE = str.maketrans("", "", " \t\n")
 GS2_ALLOWED = (0, 2, 64)
 PL2_MAX_S = 1.0  # Whistle 5/60: the peak current lasts < 1 s
 SV_FLASH_CYCLES_WARN = 10000
+
+
+LOG_MAX_ENTRIES = 20_000
 
 
 def format_real(x: float) -> str:
@@ -89,7 +93,8 @@ class WhistleDrive:
         self._py_offset = 0
         self.sv_count = 0
         self.internal_errors = 0
-        self.log: list[tuple[int, str, str]] = []
+        # the most recent commands (bounded, so a long soak does not grow without end)
+        self.log: deque[tuple[int, str, str]] = deque(maxlen=LOG_MAX_ENTRIES)
         self.values: dict[tuple[str, int | None], int | float] = {}
         for spec in PARAMS.values():
             if not spec.stored:

@@ -78,7 +78,7 @@ def test_bare_terminators_are_echoed_and_ignored():
     assert tx(d, b";") == b";"
     assert tx(d, b"\r") == b"\r"
     assert tx(d, b" ;") == b" ;"
-    assert d.log == []
+    assert list(d.log) == []
 
 
 def test_each_byte_echoes_at_once_and_the_reply_comes_with_the_terminator():
@@ -109,7 +109,7 @@ def test_line_with_an_error_still_runs_the_rest():
 def test_log_records_time_command_and_reply():
     d, _, _ = make()
     tx(d, b"PX;XX;", 12345)
-    assert d.log == [(12345, "PX", "0;"), (12345, "XX", "\x02?;")]
+    assert list(d.log) == [(12345, "PX", "0;"), (12345, "XX", "\x02?;")]
 
 
 # ------------------------------------------------------------------------------- int / real rules
