@@ -56,6 +56,7 @@ def _execute(rundir, steps, *, yes: bool, as_json: bool, operator: Optional[str]
         print_json(result.as_dict())
     else:
         colour = "green" if result.ok else "red"
+        console.print()
         console.print(f"[{colour}]{result.exit_reason}[/]  motors off: {result.motors_off}  "
                       f"recording: {result.run_file}", highlight=False)
         for p in result.shutdown_problems:
