@@ -97,6 +97,14 @@ def run(
     """Run a campaign: one MCAP per run, both drives, the force sensor and the phase on one time base."""
     from rig.runner.rundir import RunDir, RunDirError
 
+    from rig.runner.identification import IdentificationSpecError, load_identification
+
+    try:
+        ident = load_identification(campaign)  # None unless the file has an `identification:` section
+    except IdentificationSpecError as exc:
+        fail("\n  ".join([f"{exc.source}: invalid"] + exc.problems))
+    if ident is not None:
+        raise typer.Exit(_run_identification(ident, rig_file, out, as_json, sim_effect, sim_truth))
     rig, camp, steps = _load(campaign, rig_file)
     effects, truth = _apply_sim_options(rig, sim_effect, sim_truth)
     try:
@@ -105,6 +113,32 @@ def run(
         fail(str(exc))
     raise typer.Exit(_execute(rundir, steps, yes=yes, as_json=as_json, operator=operator,
                               sim_effects=effects, sim_truth=truth))
+
+
+def _run_identification(spec, rig_file, out, as_json, sim_effect, sim_truth) -> int:
+    """The open-loop current-mode identification run (rig/runner/identification.py)."""
+    from rig.config import ConfigError, load_rig
+    from rig.runner.identification import execute
+    from rig.runner.session import SessionError
+
+    try:
+        rig = load_rig(rig_file or experiment_file("sim_rig.yaml"))
+    except ConfigError as exc:
+        fail("\n  ".join([f"{exc.source}: invalid"] + exc.problems))
+    effects, truth = _apply_sim_options(rig, sim_effect, sim_truth)
+    try:
+        result = execute(spec, rig, out or Path(spec.output_dir), sim_effects=effects, sim_truth=truth)
+    except SessionError as exc:
+        fail(str(exc), EXIT_FAILED)
+    if as_json:
+        print_json(result.as_dict())
+    else:
+        colour = "green" if result.ok else "red"
+        console.print(f"[{colour}]{result.exit_reason}[/]  motors off: {result.motors_off}  "
+                      f"recording: {result.run_file}  (rig identify {result.run_file} --json)", highlight=False)
+        for p in result.shutdown_problems:
+            console.print(f"[yellow]shutdown: {p}[/]", highlight=False)
+    return 0 if result.ok else EXIT_FAILED
 
 
 def resume(

@@ -5,8 +5,9 @@ Input: the two motor currents ``iq_a`` [A]; output: the two crank angles ``px_co
 base (bin means when the telemetry is faster than Ts, linear interpolation otherwise). Then:
 
 1. H1 frequency response with multiple coherence (:mod:`rig.control.frf`);
-2. a fourth-order 2-input 2-output state-space fit (PO-MOESP + least squares for B, x0, offsets:
-   :mod:`rig.control.subspace`), converted to continuous time (ZOH);
+2. a fourth-order 2-input 2-output common-denominator output-error fit (:mod:`rig.control.oe`) started from
+   the sum/difference channels (:func:`modal_start`) and from PO-MOESP (:mod:`rig.control.subspace`),
+   converted to continuous time (ZOH);
 3. modal frequencies: the continuous poles are grouped by mode shape ``C v`` (in-phase = pendulum mode
    w_R,low, anti-phase = wing-twist mode w_R); each group of two poles gives ``w = sqrt(l1 l2)``,
    ``zeta = -(l1 + l2)/(2 w)`` (an overdamped mode has two real poles); the anti-resonance is the slowest
@@ -27,10 +28,12 @@ import numpy as np
 
 from drivers.units import DEFAULT_COUNTS_PER_REV, counts_to_rad
 from rig.control.frf import Frf, h1_frf
+from rig.control.linalg import lstsq_tall
 from rig.control.oe import OeModel, oe_cost, refine_oe
 from rig.control.subspace import fit_percent, identify_subspace
 
 Z99 = 2.5758293035489
+GOOD_FIT_PCT = 90.0  # a refined start that fits this well on both outputs ends the search for more starts
 
 
 class IdentificationError(ValueError):
@@ -259,6 +262,40 @@ def damping_from_quasi_static(t_s: np.ndarray, current_a: np.ndarray, angle_rad:
             "speeds_rad_s": W.tolist(), "torques_nm": T.tolist(), "method": method}
 
 
+# ---- start values: sum and difference channels (the two modes of the symmetric 2-DOF rig) --------------
+def _arx_denominator(u: np.ndarray, y: np.ndarray, n: int = 2) -> np.ndarray:
+    """Monic denominator of the least-squares ARX(n, n) model y = b/a u + offset (a start value only)."""
+    N = y.size
+    cols = [-y[n - k - 1:N - k - 1] for k in range(n)] + [u[n - k - 1:N - k - 1] for k in range(n)]
+    Phi = np.column_stack(cols + [np.ones(N - n)])
+    th = lstsq_tall(Phi, y[n:])
+    return np.concatenate([[1.0], th[:n]])
+
+
+def modal_start(u: np.ndarray, y: np.ndarray, ts_s: float) -> np.ndarray | None:
+    """Fourth-order start denominator from the in-phase (u1+u2 -> y1+y2) and anti-phase (u1-u2 -> y1-y2)
+    channels, each fitted as a second-order output-error model (ARX start).
+
+    For two equal cranks (J1 = J2, the report's eq. 38 case) the sum and the difference decouple exactly: the
+    in-phase channel holds the pendulum mode w_R,low, the anti-phase one the twist mode w_R, and the 2x2 model's
+    common denominator is the product of the two. For unequal cranks it is still a good start for the MIMO
+    refinement, which does not assume the symmetry. Returns None when a channel is not excited.
+    """
+    dens = []
+    for sign in (1.0, -1.0):
+        uc = u[:, 0] + sign * u[:, 1]
+        yc = y[:, 0] + sign * y[:, 1]
+        if uc.std() <= 0 or yc.std() <= 0:
+            return None
+        try:
+            a = np.real(np.poly(_stabilise(np.roots(_arx_denominator(uc, yc)))))
+            dens.append(refine_oe(uc[:, None], yc[:, None], ts_s, a, max_nfev=60).a)
+        except (ValueError, np.linalg.LinAlgError):
+            return None
+    a0 = np.real(np.poly(_stabilise(np.roots(np.convolve(dens[0], dens[1])))))
+    return a0
+
+
 # ---- the whole analysis --------------------------------------------------------------------------------
 def identify(io: IoData, order: int = 4, block_rows: int = 15, torque_per_amp_nm_a: float | None = None) -> dict:
     """FRF, subspace fit, modal frequencies, residual tests and (if possible) eq. 137 on uniformly sampled data."""
@@ -267,36 +304,50 @@ def identify(io: IoData, order: int = 4, block_rows: int = 15, torque_per_amp_nm
         raise IdentificationError(f"need u and y of shape (n, 2); got {u.shape} and {y.shape}")
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
         raise IdentificationError("the input or output contains NaN/inf; cut the recording to its valid part")
-    starts = []
+    energy = float(np.sum((y - y.mean(axis=0)) ** 2))
+    best = None
+
+    def refine(a0: np.ndarray, label: str, nfev: int = 150) -> None:
+        nonlocal best
+        try:
+            oe = refine_oe(u, y, ts, a0, max_nfev=nfev)
+        except (ValueError, np.linalg.LinAlgError):
+            return
+        cost = float(np.sum((y - oe.simulate(u)) ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, oe, label)
+
+    # 1. the sum/difference start (cheap, and right for the symmetric rig)
+    a_modal = modal_start(u, y, ts) if order == 4 else None
+    if a_modal is not None:
+        refine(a_modal, "sum/difference channels")
+    # 2. PO-MOESP starts: one always (its singular values are reported), the other three only when the fit is
+    # still poor (< GOOD_FIT_PCT on an output) -- each costs a QR of a (n x 8 block_rows) matrix
     svals = None
-    for rows, hp in ((block_rows, 0.0), (block_rows, 0.99), (2 * block_rows + 10, 0.99), (2 * block_rows + 10, 0.0)):
+    variants = ((block_rows, 0.0), (block_rows, 0.99), (2 * block_rows + 10, 0.99), (2 * block_rows + 10, 0.0))
+    for k, (rows, hp) in enumerate(variants):
+        if k > 0 and best is not None and min(fit_percent(y, best[1].simulate(u))) >= GOOD_FIT_PCT:
+            break
         try:
             ss = identify_subspace(u, y, ts, order=order, block_rows=rows, highpass_pole=hp)
         except (ValueError, np.linalg.LinAlgError):
             continue
         svals = ss.singular_values if svals is None else svals
         a0 = np.real(np.poly(_stabilise(np.linalg.eigvals(ss.A))))
-        starts.append((oe_cost(u, y, a0), len(starts), a0, ss))
-    best = None
-    energy = float(np.sum((y - y.mean(axis=0)) ** 2))
-    exact = [s for s in starts if s[0] < 1e-10 * energy]
-    for _, _, a0, ss in (exact[:1] or starts):  # refine every start, keep the best output error
-        try:
-            oe = refine_oe(u, y, ts, a0, max_nfev=1 if exact else 150)
-        except (ValueError, np.linalg.LinAlgError):
-            continue
-        cost = float(np.sum((y - oe.simulate(u)) ** 2))
-        if best is None or cost < best[0]:
-            best = (cost, oe, ss)
+        exact = oe_cost(u, y, a0) < 1e-10 * energy
+        refine(a0, "PO-MOESP subspace", 1 if exact else 150)
     if best is None:
         raise IdentificationError("state-space fit failed: too few samples or a constant channel; record longer "
                                   "(>= 20 s at Ts = 0.01 s) with both motors excited")
-    _, model, ss = best
+    _, model, start_from = best
+    if svals is None:
+        svals = np.ones(1)
     yhat = model.simulate(u)
     eps = y - yhat
     frf = h1_frf(u, y, 1.0 / ts)
     res: dict = {"order": order, "ts_s": ts, "n_samples": int(u.shape[0]),
-                 "method": "PO-MOESP subspace start, output-error refinement (common denominator)",
+                 "method": "output-error refinement (common denominator) from sum/difference and PO-MOESP starts",
+                 "start_from": start_from,
                  "singular_values": (svals[:12] / svals[0]).tolist(),
                  "fit_pct": fit_percent(y, yhat)}
     try:

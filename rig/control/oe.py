@@ -17,6 +17,8 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.signal import lfilter
 
+from rig.control.linalg import lstsq_tall
+
 
 @dataclass(frozen=True)
 class OeModel:
@@ -77,7 +79,7 @@ def _regress(a: np.ndarray, u: np.ndarray, l: int):
 
 def _solve(a: np.ndarray, u: np.ndarray, y: np.ndarray):
     Phi, m, n = _regress(a, u, y.shape[1])
-    theta, *_ = np.linalg.lstsq(Phi, y, rcond=None)
+    theta = lstsq_tall(Phi, y)
     return Phi, theta
 
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import logm
 
+from rig.control.linalg import lq_lower, lstsq_tall
+
 
 @dataclass(frozen=True)
 class DiscreteModel:
@@ -61,8 +63,7 @@ def po_moesp(u: np.ndarray, y: np.ndarray, order: int, block_rows: int = 15) -> 
     Up, Uf = _hankel(u, 0, i, j), _hankel(u, i, i, j)
     Yp, Yf = _hankel(y, 0, i, j), _hankel(y, i, i, j)
     W = np.vstack([Uf, Up, Yp, Yf]) / np.sqrt(j)
-    R = np.linalg.qr(W.T, mode="r")
-    L = R.T
+    L = lq_lower(W)
     a, b = m * i, (m + l) * i
     L32 = L[a + b:, a:a + b]
     U, s, _ = np.linalg.svd(L32, full_matrices=False)
@@ -103,7 +104,7 @@ def estimate_b_x0(A: np.ndarray, C: np.ndarray, u: np.ndarray, y: np.ndarray):
         Xb = A @ Xb + E
         Xf = A @ Xf
     Phi = np.concatenate([Yb, Yf, np.broadcast_to(np.eye(l), (n, l, l))], axis=2).reshape(n * l, -1)
-    theta = np.linalg.lstsq(Phi, y.reshape(n * l), rcond=None)[0]
+    theta = lstsq_tall(Phi, y.reshape(n * l))
     B = theta[:nx * m].reshape(nx, m)
     x0 = theta[nx * m:nx * m + nx]
     off = theta[nx * m + nx:]

@@ -139,3 +139,55 @@ def test_cli_identify_missing_file(tmp_path):
     register(app)
     r = CliRunner().invoke(app, ["identify", str(tmp_path / "none.mcap")])
     assert r.exit_code == 2 and "RUN" in r.stderr
+
+
+# ---- the nonlinear simulated rig (the simulator's plant, issue 7 §4) --------------------------------------
+# Effects the identification is not told about: none, a small dry friction (a tenth of the realistic rig's
+# 0.02 Nm), an extra viscous friction (+25 % of d; the undamped frequencies the model gives do not change).
+NONLINEAR_CASES = ["", "coulomb_friction:torque_nm=0.002", "viscous_friction:coefficient_nms_rad=0.01"]
+
+
+@pytest.fixture(scope="module")
+def nonlinear_runs():
+    from tests.control.simdata import model_truth, shaped_chirps, simulate_plant
+
+    t, u = shaped_chirps(40.0)
+    out = {}
+    for eff in NONLINEAR_CASES:
+        y, m = simulate_plant(u, [eff] if eff else [])
+        out[eff] = (t, u, y, model_truth(m))
+    return out
+
+
+@pytest.mark.parametrize("effect", NONLINEAR_CASES)
+def test_nonlinear_simulated_rig_frequencies_within_5_percent(nonlinear_runs, effect):
+    t, u, y, truth_nl = nonlinear_runs[effect]
+    # the comparison is the linearisation of the parameters the simulator used (effects not included)
+    assert truth_nl["w_r_low"] == pytest.approx(6.28, rel=0.01) and truth_nl["w_r"] == pytest.approx(62.2, rel=0.01)
+    r = identify(IoData(t, u, y, TS))
+    _close(r["frequencies_rad_s"], truth_nl, tol=0.05)
+    assert min(r["fit_pct"]) > 90
+    # the deflection stayed small (the point of the amplitude shaping): < 5 deg from rest
+    assert np.abs(y - y[0]).max() < np.radians(5)
+
+
+def test_flat_chirp_drives_the_pendulum_mode_out_of_the_linear_range():
+    """Why 0.2 A flat chirps misidentify: the in-phase static gain is km i eta / (K11 - K12) ~ 10 rad/A, so
+    0.2 A near 0.1 Hz swings the cranks by tens of degrees (hand computation from the linearised model)."""
+    lin = linearise(RigModel(default_params().with_changes({"mounting": "upside_down"})))
+    k_inphase = lin.K[0, 0] + lin.K[0, 1]
+    gain_rad_a = default_params().motor.torque_per_amp_nm_a / k_inphase
+    assert gain_rad_a * 0.2 > np.radians(20)
+    # while the anti-phase (twist) static gain is ~100 x smaller
+    assert default_params().motor.torque_per_amp_nm_a / (lin.K[0, 0] - lin.K[0, 1]) * 0.2 < np.radians(2)
+
+
+def test_modal_start_recovers_the_denominator_of_exact_linear_data(linear_data):
+    from rig.control.identify import modal_start
+
+    t, u, y = linear_data
+    a0 = modal_start(u, y, TS)
+    A, *_ = linearise(RigModel(default_params().with_changes({"mounting": "upside_down"}))).state_space()
+    want = np.sort_complex(np.exp(np.linalg.eigvals(A) * TS))
+    got = np.sort_complex(np.roots(a0))
+    assert np.allclose(got, want, atol=1e-6)
