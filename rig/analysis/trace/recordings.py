@@ -11,6 +11,11 @@ the drive telemetry rate (the slowest stream; the run tracer needs one uniform t
   (Butterworth order 4, ``sosfiltfilt``, cut-off 0.4 x the grid rate: anti-aliasing) and interpolated onto the
   grid; None when the run has no ``/fsm/wrench``.
 
+* ``servo_error_rad``, ``reference_rad``, ``servo_gains`` -- per crank the servo error ``dir (p_ref - PX) 2 pi /
+  counts_per_rev`` and the reference angle, with the drive's position reference rebuilt from the jog speeds the
+  runner sent (:func:`reference_counts`), and the recorded drive gains as SI cascades (:func:`servo_gains`); None
+  (no servo channel) when the gains or the ``/phase`` trims are not recorded.
+
 The step's first and last samples where either drive's telemetry is missing are dropped.
 """
 
@@ -82,9 +87,62 @@ def _wrench_on(run, grid: np.ndarray, fs_grid_hz: float) -> np.ndarray | None:
     return np.stack([_interp(grid, tw, w[i]) for i in range(6)], axis=1)
 
 
-def runs_from_recording(run, model, *, use_wrench: bool = True) -> list[RunArrays]:
+def servo_gains(run) -> list | None:
+    """Per drive, the SI cascade (:class:`rig.control.cascade.CascadeGains`) of the recorded gains KP[2], KI[2],
+    KP[3] (+ FF[1], FF[2]); None when a drive's config lacks one of them (then there is no servo channel)."""
+    from rig.control.cascade import from_drive_units
+
+    drives = run.rig.get("drives") or []
+    out = []
+    for k in range(2):
+        g = (drives[k] if k < len(drives) else {}).get("gains") or {}
+        try:
+            du = {"KP2": float(g["KP"]["2"]), "KI2": float(g["KI"]["2"]), "KP3": float(g["KP"]["3"]),
+                  "FF1": float((g.get("FF") or {}).get("1", 0.0)), "FF2": float((g.get("FF") or {}).get("2", 1.0))}
+        except (KeyError, TypeError, ValueError):
+            return None
+        if du["KP2"] <= 0 or du["KP3"] <= 0:
+            return None
+        out.append(from_drive_units(du, run.cpr[k]))
+    return out
+
+
+def reference_counts(run, step, k: int, t_ns: np.ndarray) -> np.ndarray | None:
+    """The drive's position reference (its own counts, from ``step.t0_ns``) at ``t_ns``: the integral of the jog
+    speed the runner sent, ``JV_1 = round(f counts_per_rev dir_1)``, ``JV_2 = round(f counts_per_rev dir_2 +
+    trim dir_2)`` with the phase-lock trim of each ``/phase`` tick applied from the next tick on (it rides on the
+    next tick's telemetry line). The integrand is piecewise constant, so the integral is exact between ticks.
+    None without ``/phase`` trims (drive 2) -- then there is no servo channel."""
+    from drivers.units import hz_to_counts_per_s
+
+    v_nom = hz_to_counts_per_s(step.f_hz, run.cpr[k - 1]) * run.dirs[k - 1]
+    t0 = int(step.t0_ns)
+    if k == 1:
+        return float(round(v_nom)) * (t_ns - t0).astype(np.float64) * 1e-9
+    ph = run.phase
+    if ph is None or "trim_counts_s" not in ph:
+        return None
+    tp = ph["t_ns"]
+    i0 = max(int(np.searchsorted(tp, min(t0, int(t_ns.min())), side="right")) - 2, 0)
+    i1 = min(int(np.searchsorted(tp, int(t_ns.max()), side="right")) + 1, tp.size - 1)
+    if i1 <= i0 + 1:
+        return None
+    jv = np.round(v_nom + ph["trim_counts_s"][i0:i1] * run.dirs[1])     # sent at the tick after tp[i]
+    tb = tp[i0 + 1:i1 + 1]                                              # ... in force from there on
+    x = (tb - t0).astype(np.float64) * 1e-9
+    xt = (t_ns - t0).astype(np.float64) * 1e-9
+    if xt.min() < x[0]:
+        return None
+    x = np.append(x, max(float(xt.max()), float(x[-1])) + 1.0)         # the last JV holds on
+    cum = np.concatenate(([0.0], np.cumsum(jv * np.diff(x))))           # integral at the breakpoints from tb[0]
+    cum -= np.interp(0.0, x, cum)                                       # ... re-based at t0
+    return np.interp(xt, x, cum)
+
+
+def runs_from_recording(run, model, *, use_wrench: bool = True, use_servo: bool = True) -> list[RunArrays]:
     """One :class:`RunArrays` per step of a loaded recording (``rig.analysis.run_data.RunData``)."""
     fs = run.telemetry_rate_hz
+    gains = servo_gains(run) if use_servo else None
     out: list[RunArrays] = []
     for st in run.steps:
         grid = _grid(run, st.t0_ns, st.t1_ns)
@@ -100,9 +158,30 @@ def runs_from_recording(run, model, *, use_wrench: bool = True) -> list[RunArray
             cur[:, k - 1] = _interp(grid, run.drive(k)["t_ns"], run.drive(k)["iq_a"])
         wr = _wrench_on(run, grid, fs) if use_wrench else None
         t_s = (grid - grid[0]).astype(np.float64) * 1e-9
+        servo, ref = _servo_on(run, st, grid) if gains is not None else (None, None)
         out.append(RunArrays(t_s, phi, cur, wr, name=f"{Path(run.path).stem} step {st.index} ({st.f_hz:g} Hz, "
-                                                      f"{st.phs_deg:g} deg)"))
+                                                      f"{st.phs_deg:g} deg)",
+                             servo_error_rad=servo, reference_rad=ref,
+                             servo_gains=None if servo is None else tuple(gains)))
     return out
+
+
+def _servo_on(run, st, grid: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Per crank, the servo error ``dir (p_ref - PX) 2 pi / counts_per_rev`` [rad] (at each PX sample time, then
+    linearly interpolated onto the grid) and the reference angle ``dir p_ref 2 pi / counts_per_rev`` [rad]."""
+    e = np.empty((grid.size, 2))
+    r = np.empty((grid.size, 2))
+    for k in (1, 2):
+        d = run.drive(k)
+        sel = (d["t_ns"] >= grid[0] - int(2e8)) & (d["t_ns"] <= grid[-1] + int(2e8))
+        t = d["t_ns"][sel]
+        pr = reference_counts(run, st, k, t)
+        if pr is None or t.size < 4 or not np.all(np.isfinite(pr)):
+            return None, None
+        c = run.dirs[k - 1] * 2.0 * math.pi / run.cpr[k - 1]
+        e[:, k - 1] = _interp(grid, t, c * (pr - d["px_counts"][sel]))
+        r[:, k - 1] = _interp(grid, t, c * pr)
+    return e, r
 
 
 def trace_recordings(paths: list[str | Path], *, skip_s: float = 0.5, use_wrench: bool | None = None,
@@ -141,6 +220,11 @@ def trace_recordings(paths: list[str | Path], *, skip_s: float = 0.5, use_wrench
     if not runs:
         raise TraceInputError("no step of the recordings has enough telemetry to trace "
                               f"(need {MIN_STEP_SAMPLES} samples per step)")
+    if any(x.servo_error_rad is None for x in runs) and any(x.servo_error_rad is not None for x in runs):
+        warnings.append("the drive references (gains, /phase trims) are not recorded for every step: no servo-error "
+                        "channel")
+        for x in runs:
+            x.servo_error_rad = x.reference_rad = x.servo_gains = None
     kw.setdefault("wrench_offsets", True)
     rep = trace_runs(runs, model, **kw)
     rep["runs"] = [r.name for r in runs]
@@ -157,7 +241,7 @@ def plot_run_residuals(signals: dict, out_png: str | Path) -> Path:
     import matplotlib.pyplot as plt
 
     rows = []
-    for group in ("currents", "fsm"):
+    for group in ("currents", "fsm", "servo"):
         s = signals.get(group)
         if s is None:
             continue
@@ -170,7 +254,7 @@ def plot_run_residuals(signals: dict, out_png: str | Path) -> Path:
     for a, (nm, eb, ea) in zip(ax[:, 0], rows):
         a.plot(eb, lw=0.5, label="before")
         a.plot(ea, lw=0.5, label="after")
-        a.set_ylabel(nm + (" [A]" if nm.startswith("current") else ""))
+        a.set_ylabel(nm + (" [A]" if nm.startswith("current") else " [rad]" if nm.startswith("servo") else ""))
     ax[0, 0].legend(loc="upper right")
     ax[-1, 0].set_xlabel("sample (steps stacked)")
     fig.tight_layout()

@@ -14,6 +14,11 @@ Channels:
   (fraction) per load-cell channel 0..6 through the calibration ``W = (A S^-1) V``; ``daq_delay`` (delay_ms,
   first order ``-tau dW/dt``), ``mount_tilt`` (angle_deg), ``aero_quadratic`` (drag_n_s2).
 
+* ``servo_error_1``, ``servo_error_2`` (+ the derived ``phase_error`` = e_1 - e_2 in degrees) -- the measured
+  servo error ``p_ref - p`` per crank vs the drive law inverted (``e = i / C(s)``, the cascade with the recorded
+  gains) on the current the nominal model needs along the *reference* motion: the current candidates through
+  ``1 / C(s)`` (target ``servo``) and ``clock_skew`` (ppm, per drive; target ``drive``). See :func:`_trace_servo`.
+
 Several runs (frequencies, phases) are traced together: look-alikes (Coulomb ~ const, viscous ~ omega,
 quadratic ~ omega^2) separate only across a campaign. ``backlash`` is NOT in the library yet.
 """
@@ -21,6 +26,7 @@ quadratic ~ omega^2) separate only across a campaign. ``backlash`` is NOT in the
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,9 +35,14 @@ import numpy as np
 
 from rig.analysis.trace.decide import fit_metrics
 from rig.analysis.trace.engine import TraceResult, trace_residual
-from rig.analysis.trace.library import INF, Candidate, zero_velocity_mask_cols
+from rig.analysis.trace.library import Candidate, zero_velocity_mask_cols
 from rig.analysis.trace.select import fold_ids
-from rig.analysis.trace.signals import TraceInputError, derivatives, sample_rate_hz, sg_window, signal_bandwidth_hz
+from rig.analysis.trace.signals import (
+    TraceInputError,
+    derivatives,
+    sample_rate_hz,
+    sg_window,
+)
 
 WRENCH_NAMES = ("fx", "fy", "fz", "mx", "my", "mz")
 #: FSM channel weights are 1/max(RMS, this x the largest channel RMS)
@@ -48,6 +59,11 @@ class RunArrays:
     current_a: np.ndarray | None = None
     wrench: np.ndarray | None = None
     name: str = "run"
+    #: per crank, the servo error ``p_ref - p`` [rad] (n, 2), the reference angle ``p_ref`` [rad] (n, 2), and the
+    #: drive cascades (two :class:`rig.control.cascade.CascadeGains`): the servo-error channel needs all three
+    servo_error_rad: np.ndarray | None = None
+    reference_rad: np.ndarray | None = None
+    servo_gains: tuple | None = None
 
 
 @dataclass
@@ -59,6 +75,11 @@ class _Prepared:
     cur: np.ndarray | None
     wrench: np.ndarray | None
     t_from_start: np.ndarray
+    servo: np.ndarray | None = None
+    ref: np.ndarray | None = None
+    gains: tuple | None = None
+    fs: float = 0.0
+    ref_motion: tuple | None = None      # (phi, dphi, ddphi) of the reference, (n, 2) each
 
 
 def _prepare(run: RunArrays, polyorder: int = 4) -> _Prepared:
@@ -74,10 +95,24 @@ def _prepare(run: RunArrays, polyorder: int = 4) -> _Prepared:
     keep = slice(w // 2, t.size - w // 2)
     cur = None if run.current_a is None else np.asarray(run.current_a, float)[keep]
     wr = None if run.wrench is None else np.asarray(run.wrench, float)[keep]
-    for nm, arr, k in (("current_a", cur, 2), ("wrench", wr, 6)):
+    sv = None if run.servo_error_rad is None else np.asarray(run.servo_error_rad, float)[keep]
+    rf = None if run.reference_rad is None else np.asarray(run.reference_rad, float)[keep]
+    for nm, arr, k in (("current_a", cur, 2), ("wrench", wr, 6), ("servo_error_rad", sv, 2),
+                       ("reference_rad", rf, 2)):
         if arr is not None and arr.shape[1:] != (k,):
             raise TraceInputError(f"run {run.name!r}: {nm} must have shape (n, {k}), got {arr.shape}")
-    return _Prepared(t[keep], ph[keep], dphi[keep], ddphi[keep], cur, wr, t[keep] - t[0])
+    if sv is not None and (rf is None or run.servo_gains is None or len(run.servo_gains) != 2):
+        raise TraceInputError(f"run {run.name!r}: servo_error_rad needs reference_rad and servo_gains "
+                              f"(two drive cascades) as well")
+    out = _Prepared(t[keep], ph[keep], dphi[keep], ddphi[keep], cur, wr, t[keep] - t[0], sv, rf,
+                    run.servo_gains, fs)
+    if rf is not None:
+        # the reference motion (noise-free: no time-stamp jitter), on the measured angle's level
+        r_all = np.asarray(run.reference_rad, float)
+        r_all = r_all + np.mean(phi - r_all, axis=0)[None, :]
+        rp, rdp, rddp = derivatives(r_all, fs, w, polyorder)
+        out.ref_motion = (rp[keep], rdp[keep], rddp[keep])
+    return out
 
 
 HARMONICS = 8          # the SG cut-off is 2 x HARMONICS x the flap (crank) frequency
@@ -173,8 +208,46 @@ def current_library(model, P: list[_Prepared]) -> list[Candidate]:
     return cands
 
 
-def wrench_library(model, P: list[_Prepared], wm: list[np.ndarray], calibration=None) -> list[Candidate]:
-    """FSM candidates in wrench units (N, Nm) at the origin, stacked channel-major over runs, unweighted."""
+#: below this pre-estimated delay the daq_delay candidate is the first-order term -tau dW/dt
+MIN_SECANT_DELAY_S = 2.5e-4
+#: the delay pre-search covers 0..this
+MAX_DELAY_SEARCH_S = 0.1
+
+
+def shifted_model(wm: list[np.ndarray], P: list[_Prepared], delay_s: float) -> list[np.ndarray]:
+    """The model wrench of each run delayed by ``delay_s``: ``W(t - delay)`` (linear interpolation; the first
+    ``delay`` of a run repeats its first sample)."""
+    return [np.stack([np.interp(p.t - delay_s, p.t, w[:, j]) for j in range(w.shape[1])], axis=1)
+            for w, p in zip(wm, P)]
+
+
+def delay_presearch_s(wm: list[np.ndarray], P: list[_Prepared], Wmeas: np.ndarray, wcol: np.ndarray,
+                      demean) -> float:
+    """The delay ``tau`` (0..MAX_DELAY_SEARCH_S) that best matches ``W(t - tau)`` to the measured wrench (weighted,
+    demeaned per channel and run by ``demean``): a 2 ms grid, then a bounded scalar search around its best."""
+    from scipy.optimize import minimize_scalar
+
+    st = lambda a: a.T.reshape(-1)
+    y = demean(st(Wmeas) * wcol)
+
+    def cost(tau: float) -> float:
+        e = y - demean(st(np.concatenate(shifted_model(wm, P, tau))) * wcol)
+        return float(e @ e)
+
+    grid = np.arange(0.0, MAX_DELAY_SEARCH_S + 1e-9, 2e-3)
+    c = [cost(float(t)) for t in grid]
+    i = int(np.argmin(c))
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    if hi <= lo:
+        return float(grid[i])
+    r = minimize_scalar(cost, bounds=(float(lo), float(hi)), method="bounded", options={"xatol": 1e-6})
+    return float(r.x) if r.fun <= c[i] else float(grid[i])
+
+
+def wrench_library(model, P: list[_Prepared], wm: list[np.ndarray], calibration=None,
+                   delay0_s: float | None = None) -> list[Candidate]:
+    """FSM candidates in wrench units (N, Nm) at the origin, stacked channel-major over runs, unweighted.
+    ``delay0_s``: the pre-estimated DAQ delay (:func:`delay_presearch_s`) the daq_delay secant goes through."""
     if calibration is None:
         from drivers.fsm.calibration import default_calibration
 
@@ -200,8 +273,14 @@ def wrench_library(model, P: list[_Prepared], wm: list[np.ndarray], calibration=
         gain = (V * sel[None, :]) @ C.T
         cands.append(Candidate("sensor_gain", "fsm", st(gain), ("fraction",), (-0.5,), (0.5,),
                                fixed={"channel": ch}, group="sensor_gain"))
-    dW = np.concatenate([np.gradient(w, p.t, axis=0) for w, p in zip(wm, P)])
-    cands.append(Candidate("daq_delay", "fsm", st(-1e-3 * dW), ("delay_ms",), (0.0,), (100.0,)))
+    if delay0_s is not None and delay0_s >= MIN_SECANT_DELAY_S:
+        # secant through the exact shift at the pre-estimated delay: exact there, so the estimate is not biased
+        # by the first-order expansion at the higher harmonics (-tau dW/dt is 10 % low at 5 ms, 3.5 Hz)
+        dW = (np.concatenate(shifted_model(wm, P, delay0_s)) - W) / (1e3 * delay0_s)
+        cands.append(Candidate("daq_delay", "fsm", st(dW), ("delay_ms",), (0.0,), (100.0,)))
+    else:
+        dW = np.concatenate([np.gradient(w, p.t, axis=0) for w, p in zip(wm, P)])
+        cands.append(Candidate("daq_delay", "fsm", st(-1e-3 * dW), ("delay_ms",), (0.0,), (100.0,)))
     phi = np.concatenate([p.phi for p in P])
     dphi = np.concatenate([p.dphi for p in P])
     ddphi = np.concatenate([p.ddphi for p in P])
@@ -268,7 +347,10 @@ def trace_runs(runs: list[RunArrays], model=None, *, n_blocks: int = 5, min_cv_g
         scale = np.maximum(scale, max(WEIGHT_FLOOR_FRACTION * float(scale.max()), 1e-12))
         st = lambda a: a.T.reshape(-1)
         wcol = np.repeat(1.0 / scale, Wm.shape[0])
-        lib = wrench_library(model, P, wm, calibration)
+        blk = np.repeat(np.arange(6), Wm.shape[0]) * len(lens) + np.tile(np.repeat(np.arange(len(lens)), lens), 6)
+        demean = (lambda v: v - _block_means(v, blk)) if wrench_offsets else (lambda v: v)
+        delay0 = delay_presearch_s(wm, P, Wmeas, wcol, demean)
+        lib = wrench_library(model, P, wm, calibration, delay0_s=delay0)
         for c in lib:
             c.columns = c.columns * wcol[:, None]
         folds = np.concatenate([fold_ids(lens, n_blocks)] * 6)
@@ -278,8 +360,6 @@ def trace_runs(runs: list[RunArrays], model=None, *, n_blocks: int = 5, min_cv_g
             # an unknown constant per channel and run: projected out (Frisch-Waugh-Lovell; the constants are
             # unbounded, so the bounded fit of the other terms on demeaned data is the same least-squares problem)
             lib = [c for c in lib if c.name != "sensor_offset"]
-            blk = np.repeat(np.arange(6), Wm.shape[0]) * len(lens) + np.tile(
-                np.repeat(np.arange(len(lens)), lens), 6)
             mean_of = lambda v: _block_means(v, blk)
             for c in lib:
                 c.columns = c.columns - mean_of(c.columns)
@@ -294,9 +374,104 @@ def trace_runs(runs: list[RunArrays], model=None, *, n_blocks: int = 5, min_cv_g
         else:
             res = trace_residual(yw, yfix, [], lib, mask, folds, min_cv_gain=min_cv_gain)
         _collect(report, res, st(Wmeas) * wcol, "fsm", WRENCH_NAMES, unscale=np.repeat(scale, Wm.shape[0]))
+        report["diagnostics"]["fsm"]["delay_presearch_ms"] = 1e3 * delay0
+    if all(p.servo is not None for p in P):
+        _trace_servo(report, model, P, lens, n_blocks, min_cv_gain)
+    elif any(p.servo is not None for p in P):
+        raise TraceInputError("servo_error_rad is given for some runs but not all: give it for every run or none")
     if not report["channels"]:
         raise TraceInputError("the runs hold neither motor currents nor an FSM wrench: nothing to trace")
     return report
+
+
+SERVO_NAMES = ("servo_error_1", "servo_error_2")
+
+
+def servo_filter(gains, fs_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Discrete (first-order hold, exact for linearly interpolated input) filter of the inverted drive law
+    ``e = i / C(s)``, ``C(s) = kvp (s + wi)(s + kpp) / s`` (the cascade of :mod:`rig.control.cascade` from the
+    servo error to the current): the servo error [rad] the drive needs to produce a current [A]."""
+    return _servo_filter(float(gains.kvp), float(gains.wi), float(gains.kpp), float(fs_hz))
+
+
+@functools.lru_cache(maxsize=64)
+def _servo_filter(kvp: float, wi: float, kpp: float, fs_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    from scipy import signal
+
+    den = kvp * np.array([1.0, wi + kpp, wi * kpp])
+    b, a, _ = signal.cont2discrete(([1.0, 0.0], den), 1.0 / fs_hz, method="foh")
+    return np.ravel(b), np.ravel(a)
+
+
+def _apply_servo(x: np.ndarray, P: list[_Prepared], lens: list[int]) -> np.ndarray:
+    """``x`` stacked (2N,) or (2N, k) current-like columns (crank 1 then 2, runs in order) -> servo error [rad]
+    through each run's drive law (each run from its own steady state)."""
+    from scipy import signal
+
+    x2 = x if x.ndim == 2 else x[:, None]
+    out = np.empty_like(x2)
+    N = sum(lens)
+    for k in range(2):
+        i0 = k * N
+        for p, n in zip(P, lens):
+            b, a = servo_filter(p.gains[k], p.fs)
+            seg = x2[i0:i0 + n]
+            zi = signal.lfilter_zi(b, a)[:, None] * seg[0][None, :]
+            out[i0:i0 + n] = signal.lfilter(b, a, seg, axis=0, zi=zi)[0]
+            i0 += n
+    return out if x.ndim == 2 else out[:, 0]
+
+
+def servo_library(model, P: list[_Prepared], lens: list[int]) -> list[Candidate]:
+    """Servo-error candidates [rad]: every crank-torque candidate of :func:`current_library` through the drive
+    law (:func:`servo_filter`), plus ``clock_skew`` per drive: a drive whose crystal runs fast by ``ppm`` turns
+    its reference ``(1 + ppm 1e-6)`` times faster than the host-time integral of the jog speed, so the servo
+    error computed on host time gains ``-ppm 1e-6 p_ref``."""
+    cands = []
+    for c in current_library(model, P):
+        c2 = copy.copy(c)
+        c2.target = "servo"
+        c2.columns = _apply_servo(c.columns, P, lens)
+        cands.append(c2)
+    ref = np.concatenate([p.ref for p in P])
+    for d in (1, 2):
+        col = np.zeros_like(ref)
+        col[:, d - 1] = -1e-6 * ref[:, d - 1]
+        cands.append(Candidate("clock_skew", "drive", _stack2(col), ("ppm",), (-500.0,), (500.0,),
+                               fixed={"drive": d}, group="clock_skew"))
+    return cands
+
+
+def _trace_servo(report: dict, model, P: list[_Prepared], lens: list[int], n_blocks: int,
+                 min_cv_gain: float) -> None:
+    """The servo-error channel: measured ``p_ref - p`` per crank vs the drive law inverted on the current the
+    nominal model needs along the measured motion; an unknown constant per crank and run (the reference's
+    integration constant, the integrator's state) is projected out as for the FSM set-up load."""
+    ids = model.inverse_dynamics
+    # the closed loop is stiff (servo errors ~1e-3 rad): the load along the *reference* motion predicts the
+    # current, hence the servo error; the measured angles carry the PX time-stamp jitter (~omega x 60 us), which
+    # would sit in both the servo error and the regressors (errors in variables)
+    PR = [copy.copy(p) for p in P]
+    for q in PR:
+        q.phi, q.dphi, q.ddphi = q.ref_motion
+    y = _stack2(np.concatenate([p.servo for p in P]))
+    yfix = _apply_servo(_stack2(np.concatenate([ids(q.phi, q.dphi, q.ddphi)[0] for q in PR])), P, lens)
+    nr = len(lens)
+    blk = np.repeat(np.arange(2), sum(lens)) * nr + np.tile(np.repeat(np.arange(nr), lens), 2)
+    lib = servo_library(model, PR, lens)
+    for c in lib:
+        c.columns = c.columns - _block_means(c.columns, blk)
+    y = y - _block_means(y, blk)
+    yfix = yfix - _block_means(yfix, blk)
+    folds = np.concatenate([fold_ids(lens, n_blocks)] * 2)
+    res = trace_residual(y, yfix, [], lib, np.ones(y.size, bool), folds, min_cv_gain=min_cv_gain)
+    _collect(report, res, y, "servo", SERVO_NAMES)
+    # the phase error's servo part: phi_1 - phi_2 = (p_ref1 - p_ref2) - (e_1 - e_2), so the two cranks' servo
+    # errors move the measured phase off the reference difference by e_2 - e_1; reported as e_1 - e_2 [deg]
+    N = sum(lens)
+    d = lambda v: np.degrees(v[:N] - v[N:])
+    report["channels"]["phase_error"] = {"before": fit_metrics(d(y), d(res.before_pred)),
+                                         "after": fit_metrics(d(y), d(res.after_pred))}
 
 
 def _block_means(v: np.ndarray, blk: np.ndarray) -> np.ndarray:
