@@ -2,8 +2,10 @@
 coupled plant (rig.model), the simulated DAQ at 5 kHz read in 50 ms blocks, and the ground-truth recorder.
 
 Prints: (1) virtual-clock mode -- how many times faster than real time (target >= 10x) and the cost per loop
-step; (2) wall-clock mode -- how far the simulation lags behind real time (target < 1 ms) while the DAQ is
-read, sampled every 50 ms.
+step, from the process CPU time (``time.process_time``: robust on a shared machine; the wall-clock figure is
+printed too); (2) wall-clock mode -- how far the simulation lags behind real time (target < 1 ms) right after
+each 50 ms DAQ block is read (median and max over 100 blocks by default), and the CPU share the simulation
+takes while it keeps real time.
 
     python bench/sim_realtime.py [simulated_seconds]
 """
@@ -40,15 +42,19 @@ def virtual(sim_s: float) -> None:
         src = rig.daq_source()
         src.start()
         n = 250  # 50 ms
+        src.read_block(n)  # warm up (tables, first allocations)
         t0 = time.perf_counter()
+        c0 = time.process_time()
         steps0 = rig.runtime.steps
         for _ in range(int(sim_s / 0.05)):
             src.read_block(n)
+        cpu = time.process_time() - c0
         wall = time.perf_counter() - t0
         steps = rig.runtime.steps - steps0
         rig.close()
-    print(f"virtual clock: {sim_s:g} s simulated in {wall:.2f} s wall = {sim_s / wall:5.1f} x real time "
-          f"({wall / steps * 1e6:.1f} us per loop step incl. DAQ 5 kHz + truth 1 kHz)   target >= 10x")
+    print(f"virtual clock: {sim_s:g} s simulated in {cpu:.2f} s CPU = {sim_s / cpu:5.1f} x real time "
+          f"({cpu / steps * 1e6:.1f} us CPU per loop step incl. DAQ 5 kHz + truth 1 kHz)   target >= 10x\n"
+          f"               (wall clock {wall:.2f} s = {sim_s / wall:.1f} x; differs from CPU on a loaded machine)")
 
 
 def wall(sim_s: float) -> None:
@@ -56,16 +62,21 @@ def wall(sim_s: float) -> None:
     src = rig.daq_source()
     src.start()
     lags = []
-    t_end = time.monotonic() + sim_s
-    while time.monotonic() < t_end:
+    n_blocks = max(1, int(round(sim_s / 0.05)))
+    src.read_block(250, timeout_s=1.0)  # warm up
+    c0, w0 = time.process_time(), time.monotonic()
+    for _ in range(n_blocks):
         src.read_block(250, timeout_s=1.0)
         # after the read, the runtime has caught up; how far behind the wall clock is it?
         lags.append((time.monotonic_ns() - rig.runtime.t_ns) * 1e-6)
         time.sleep(0.0)
+    cpu, elapsed = time.process_time() - c0, time.monotonic() - w0
     rig.close()
     lag = np.array(lags)
     print(f"wall clock:    lag of the simulation behind real time after each 50 ms DAQ block: "
-          f"median {np.median(lag):.3f} ms, max {lag.max():.3f} ms over {lag.size} blocks   target < 1 ms")
+          f"median {np.median(lag):.3f} ms, p90 {np.percentile(lag, 90):.3f} ms, max {lag.max():.3f} ms over "
+          f"{lag.size} blocks   target < 1 ms\n"
+          f"               (the simulation used {100 * cpu / elapsed:.0f} % of one core to keep real time)")
 
 
 def main() -> None:

@@ -1,6 +1,8 @@
-"""Cost of the simulator's hot loop: two simulated Whistle drives + a RigidPlant at the 4 kHz loop rate.
+"""Cost of the simulator's hot loop: two simulated Whistle drives + a RigidPlant (last line: the CoupledPlant)
+at the 4 kHz loop rate.
 
-Prints microseconds per loop step (both drives + plant) and the speed-up over real time, for: both motors
+Prints CPU microseconds per loop step (``time.process_time``; both drives + plant) and the speed-up over real
+time, for: both motors
 off, both running the report's program at 4 Hz (one far-ahead PA, one jog, SF=50), the same with the
 recorder running, and with one step hook (what DAQ sampling adds). Target: >= 10x real time (< 25 us/step).
 
@@ -13,6 +15,7 @@ import sys
 import time
 
 from drivers.clock import VirtualClock
+from sim_backends.coupled import CoupledPlant
 from sim_backends.plant import RigidPlant
 from sim_backends.runtime import SimRuntime
 from sim_backends.whistle.config import WhistleConfig
@@ -21,8 +24,9 @@ PROGRAM = (b"mo=0;px=0;um=5;ac=10000000;dc=10000000;sf=50;mo=1;gs[2]=2;kp[2]=150
            b"ff[1]=10;ff[2]=1;sp=144000;")
 
 
-def build(running: bool, recorder: bool = False, hook: bool = False) -> SimRuntime:
-    rt = SimRuntime(RigidPlant(n_axes=2), [WhistleConfig(name="drive1"), WhistleConfig(name="drive2")], VirtualClock())
+def build(running: bool, recorder: bool = False, hook: bool = False, coupled: bool = False) -> SimRuntime:
+    plant = CoupledPlant() if coupled else RigidPlant(n_axes=2)
+    rt = SimRuntime(plant, [WhistleConfig(name="drive1"), WhistleConfig(name="drive2")], VirtualClock())
     if running:
         d1, d2 = rt.drives
         d1.receive(PROGRAM + b"pa=-2000000000;bg;", 0)
@@ -40,11 +44,11 @@ def measure(label: str, rt: SimRuntime, sim_s: float) -> None:
     rt.advance_to(int(0.1e9))  # warm up
     t_sim0 = rt.t_ns
     steps0 = rt.steps
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     rt.advance_to(t_sim0 + int(sim_s * 1e9))
-    wall = time.perf_counter() - t0
+    cpu = time.process_time() - t0
     steps = rt.steps - steps0
-    print(f"{label:44s} {wall / steps * 1e6:7.2f} us/step   {sim_s / wall:6.1f} x real time   ({steps} steps)")
+    print(f"{label:44s} {cpu / steps * 1e6:7.2f} us/step   {sim_s / cpu:6.1f} x real time   ({steps} steps)")
 
 
 def main() -> None:
@@ -54,6 +58,7 @@ def main() -> None:
     measure("report program at 4 Hz (PA + jog, SF=50)", build(True), sim_s)
     measure("  + recorder running on both drives", build(True, recorder=True), min(sim_s, 4.0))
     measure("  + one step hook", build(True, hook=True), sim_s)
+    measure("report program on the CoupledPlant (no DAQ)", build(True, coupled=True), sim_s)
 
 
 if __name__ == "__main__":

@@ -56,7 +56,8 @@ class SimRuntime:
                 ph = self.rng.random()
             self._sample_phase_us.append(ph * 1e6 / d.config.loop_rate_hz)
         self._currents = [0.0] * plant.n_axes
-        self._hooks: list[Callable[["SimRuntime"], None]] = []
+        self._hooks: list[Callable[["SimRuntime"], None]] = []  # every step
+        self._periodic: list[list] = []  # [fn, every_steps, next due step count]
         # timed events (bytes reaching a drive): processed in true-time order across all drives
         self._events: list[tuple[int, int, Callable[[int], None]]] = []
         self._seq = itertools.count()
@@ -108,14 +109,30 @@ class SimRuntime:
             finally:
                 self._in_events = False
 
-    def add_step_hook(self, fn: Callable[["SimRuntime"], None]) -> None:
-        """``fn(runtime)`` after every loop step (``runtime.t_ns`` is that step's end)."""
+    def add_step_hook(self, fn: Callable[["SimRuntime"], None], every_steps: int = 1) -> None:
+        """``fn(runtime)`` after every loop step (``runtime.t_ns`` is that step's end), or after every
+        ``every_steps``-th step counted from now: the steps in between then run on the runtime's fast path
+        (a per-step Python hook costs ~1 us/step; the ground-truth recorder pulls every 1000 steps)."""
+        every = int(every_steps)
+        if every < 1:
+            raise ValueError(f"step hook every_steps must be >= 1, got {every_steps}")
         with self.lock:
-            self._hooks.append(fn)
+            if every == 1:
+                self._hooks.append(fn)
+            else:
+                self._periodic.append([fn, every, self.steps + every])
 
     def remove_step_hook(self, fn: Callable[["SimRuntime"], None]) -> None:
+        """Remove a hook added by :meth:`add_step_hook` (ValueError if it is not registered)."""
         with self.lock:
-            self._hooks.remove(fn)
+            if fn in self._hooks:
+                self._hooks.remove(fn)
+                return
+            for i, entry in enumerate(self._periodic):
+                if entry[0] == fn:
+                    del self._periodic[i]
+                    return
+            raise ValueError("remove_step_hook: that hook is not registered")
 
     def advance_to_now(self) -> None:
         self.advance_to(self.clock.now_ns())
@@ -124,34 +141,50 @@ class SimRuntime:
         """Integrate in whole loop periods up to ``t_ns``; no-op if ``t_ns <= t_ns`` reached."""
         with self.lock:
             n = (int(t_ns) - self.t_ns) // self.period_ns
-            if n <= 0:
-                return
-            plant = self.plant
-            angle = plant.crank_angle_rad
-            pstep = plant.step
-            cur = self._currents
-            dt = self.dt_s
-            period = self.period_ns
-            hooks = self._hooks
-            pairs = [(d.servo.step, d.axis) for d in self.drives]
-            if len(pairs) == 2 and not hooks:
-                (s0, a0), (s1, a1) = pairs
-                for _ in range(n):
-                    cur[a0] = s0(angle(a0))
-                    cur[a1] = s1(angle(a1))
-                    pstep(dt, cur)
-                self.t_ns += n * period
-                self.steps += n
-                return
-            t = self.t_ns
+            while n > 0:
+                m = n
+                periodic = self._periodic
+                if periodic:
+                    due = min(e[2] for e in periodic) - self.steps
+                    if due < m:
+                        m = max(1, due)
+                self._run_steps(m)
+                n -= m
+                if periodic:
+                    k = self.steps
+                    for entry in list(periodic):
+                        if entry[2] <= k:
+                            entry[2] = k + entry[1]
+                            entry[0](self)
+
+    def _run_steps(self, n: int) -> None:
+        """``n`` loop steps: every drive's servo, then the plant, then the per-step hooks."""
+        plant = self.plant
+        angle = plant.crank_angle_rad
+        pstep = plant.step
+        cur = self._currents
+        dt = self.dt_s
+        period = self.period_ns
+        hooks = self._hooks
+        pairs = [(d.servo.step, d.axis) for d in self.drives]
+        if len(pairs) == 2 and not hooks:
+            (s0, a0), (s1, a1) = pairs
             for _ in range(n):
-                for sstep, ax in pairs:
-                    cur[ax] = sstep(angle(ax))
+                cur[a0] = s0(angle(a0))
+                cur[a1] = s1(angle(a1))
                 pstep(dt, cur)
-                t += period
-                self.t_ns = t
-                self.steps += 1
-                if hooks:
-                    for h in hooks:
-                        h(self)
+            self.t_ns += n * period
+            self.steps += n
+            return
+        t = self.t_ns
+        for _ in range(n):
+            for sstep, ax in pairs:
+                cur[ax] = sstep(angle(ax))
+            pstep(dt, cur)
+            t += period
             self.t_ns = t
+            self.steps += 1
+            if hooks:
+                for h in hooks:
+                    h(self)
+        self.t_ns = t

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from drivers.clock import Clock, RealClock, VirtualClock
+from drivers.fsm.daq import DaqError
 from sim_backends import registry
 from sim_backends.daq_sim import DaqSimConfig, DaqSocketServer, SimDaqSource
 from sim_backends.effects import Effect, EffectError, EffectSet, make_effect, parse_effect
@@ -29,6 +30,10 @@ from sim_backends.whistle.config import WhistleConfig
 from sim_backends.wire import WireConfig, WireLink
 
 MAX_DRIVES = 8
+DAQ_PREFETCH_S = 0.005
+"""Wall-clock modes: how often the ticker turns new plant rows into DAQ samples (see ``_prefetch_daq``)."""
+DAQ_PREFETCH_MAX_S = 10.0
+"""Unread samples (in seconds of acquisition) above which a DAQ source is no longer prefetched."""
 
 
 @dataclass
@@ -79,6 +84,44 @@ class SimRigConfig:
         return [WhistleConfig(name=f"drive{i + 1}") for i in range(self.n_drives)]
 
 
+class _AtomicBuffer:
+    """A DAQ source's sample buffer (``BlockRechunker``) whose operations are atomic: the wall-clock ticker's
+    prefetch pushes samples from its thread while the reader pops in its own."""
+
+    def __init__(self, inner) -> None:
+        self._inner = inner
+        self._lock = threading.Lock()
+
+    def push(self, *args, **kwargs):
+        with self._lock:
+            return self._inner.push(*args, **kwargs)
+
+    def pop(self, *args, **kwargs):
+        with self._lock:
+            return self._inner.pop(*args, **kwargs)
+
+    def _contiguous(self):
+        with self._lock:
+            return self._inner._contiguous()
+
+    def __getattr__(self, name: str):
+        return getattr(self._inner, name)
+
+
+class _RigDaqSource(SimDaqSource):
+    """The rig's in-process DAQ source: a :class:`SimDaqSource` whose buffer may be filled by the ticker's
+    prefetch (``prefetchable`` once started with a buffer it could make atomic)."""
+
+    prefetchable = False
+
+    def _start(self) -> None:
+        super()._start()
+        inner = getattr(self, "_chunks", None)
+        self.prefetchable = inner is not None and all(hasattr(inner, m) for m in ("push", "pop", "_contiguous"))
+        if self.prefetchable:
+            self._chunks = _AtomicBuffer(inner)
+
+
 class SimulatedRig:
     """Owns the runtime, the links and (in pty mode) the servers and the ticker thread."""
 
@@ -120,6 +163,9 @@ class SimulatedRig:
         self._ticker: threading.Thread | None = None
         self._stop = threading.Event()
         self._closed = False
+        self.daq_prefetch_s = DAQ_PREFETCH_S
+        """Wall-clock modes: the ticker converts the in-process DAQ sources' new plant rows this often (0 = off)."""
+        self._no_prefetch: set[int] = set()
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -173,17 +219,41 @@ class SimulatedRig:
             changes["rate_hz"] = float(rate_hz)
         if changes:
             cfg = replace(cfg, **changes)
-        src = SimDaqSource(self.runtime, self.plant, cfg, self.effects, block_size=block_size)
+        src = _RigDaqSource(self.runtime, self.plant, cfg, self.effects, block_size=block_size)
         self.daq_sources.append(src)
         return src
 
     def _tick(self, tick_s: float) -> None:
         rt = self.runtime
+        last_prefetch = self.clock.now_ns()
         while not self._stop.wait(tick_s):
             now = self.clock.now_ns()
             # bytes that reached a drive by now first (true-time order), then the plant up to now
             rt.run_events(now)
             rt.advance_to(now)
+            if self.daq_prefetch_s > 0 and now - last_prefetch >= self.daq_prefetch_s * 1e9:
+                last_prefetch = now
+                self._prefetch_daq()
+
+    def _prefetch_daq(self) -> None:
+        """Turn the plant rows of every open in-process DAQ source into samples now, as a real DAQ acquires
+        into its buffer continuously: a ``read_block`` then only converts the last few milliseconds, so it
+        returns (and the simulation is back at real time) within a fraction of a millisecond instead of after
+        converting the whole block. A source holding more than ``DAQ_PREFETCH_MAX_S`` of unread samples (its
+        reader reads rarely or not at all) is left to its own read path, so its overrun accounting (the plant
+        history keeps 60 s) is unchanged."""
+        for src in list(self.daq_sources):
+            if not src.started or not getattr(src, "prefetchable", False) or id(src) in self._no_prefetch:
+                continue
+            try:
+                backlog = src.available()
+            except DaqError:  # closed or stopped meanwhile by its reader
+                continue
+            except Exception:  # noqa: BLE001 - never let a prefetch stop the ticker; the reader's path remains
+                self._no_prefetch.add(id(src))
+                continue
+            if backlog > DAQ_PREFETCH_MAX_S * src.rate_hz:
+                self._no_prefetch.add(id(src))
 
     # ------------------------------------------------------------------ life cycle
     def close(self) -> None:

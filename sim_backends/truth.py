@@ -51,26 +51,23 @@ class TruthRecorder:
         self.meta.update(mounting=plant.model.params.mounting, loop_rate_hz=runtime.loop_rate_hz,
                          decimate=self.decimate, seed=runtime.seed)
         self._parts: list[np.ndarray] = []  # (m, 13): t, phi1, phi2, w1, w2, i1, i2, W(6)
-        self._n = 0
         self._flush_steps = max(1, int(round(flush_every_s * runtime.loop_rate_hz)))
         self._pull_steps = 1000
         with runtime.lock:
             self._reader = plant.open_history()
             self._k0 = self._reader.pos
             self._t_k0 = int(runtime.t_ns)
-            runtime.add_step_hook(self._hook)
+            runtime.add_step_hook(self._hook, every_steps=self._pull_steps)
         self._since_flush = 0
         self._closed = False
 
     def _hook(self, rt) -> None:
-        self._n += 1
-        if self._n >= self._pull_steps:
-            self._since_flush += self._n
-            self._n = 0
-            self.pull()
-            if self._since_flush >= self._flush_steps:
-                self._since_flush = 0
-                self.write()
+        """Every ``_pull_steps`` loop steps: take the new rows; every ``flush_every_s``: rewrite the file."""
+        self._since_flush += self._pull_steps
+        self.pull()
+        if self._since_flush >= self._flush_steps:
+            self._since_flush = 0
+            self.write()
 
     def pull(self) -> None:
         first, rows = self._reader.take()

@@ -74,6 +74,26 @@ _GETTERS = {
 }
 
 
+# the same values as one expression each, for the recorder's per-tick row function (one call per tick instead
+# of one per signal); _round inlined
+_EXPRS = {
+    1: "s.px",
+    2: "(int(v + 0.5) if (v := s.vx) >= 0 else -int(0.5 - v))",
+    3: "s.current",
+    4: "0.0",
+    5: "(int(v + 0.5) if (v := s.p_ref) >= 0 else -int(0.5 - v))",
+    6: "((int(v + 0.5) if (v := s.v_cmd) >= 0 else -int(0.5 - v)) if s.motor_on else 0)",
+    7: "s.i_cmd",
+    8: "((int(v + 0.5) if (v := s.p_ref - s.px) >= 0 else -int(0.5 - v)) if s.motor_on else 0)",
+    9: "s.k",
+}
+
+
+def _row_getter(signals: list[int]):
+    """``f(servo) -> tuple`` of the signals' values (as ``_GETTERS``), compiled from ``_EXPRS`` (fixed text)."""
+    return eval(f"lambda s: ({', '.join(_EXPRS[sid] for sid in signals)},)", {"int": int})  # noqa: S307
+
+
 def signals_in_mask(mask: int) -> list[int]:
     return [sid for sid in SIGNALS if mask & (1 << (sid - 1))]
 
@@ -87,13 +107,19 @@ class Recorder:
         self.length = 1024
         self.state = RR_NO_DATA
         self.signals: list[int] = signals_in_mask(self.mask)
-        self.data: dict[int, list] = {}
-        self._getters: list = []
-        self._lists: list = []
+        self._recorded: list[int] = []  # the signals of the rows below
+        self._rows: list[tuple] = []  # one tuple per recorded sample
+        self._row = None
         self._count = 0
         self.n = 0
         self.k0 = 0
         self.servo = None
+
+    @property
+    def data(self) -> dict[int, list]:
+        """Recorded values per signal id (``{sid: [values]}``; empty before a recording)."""
+        rows = self._rows
+        return {sid: [r[j] for r in rows] for j, sid in enumerate(self._recorded)}
 
     # -------------------------------------------------------------- settings
     def set_mask(self, mask: int) -> None:
@@ -122,7 +148,8 @@ class Recorder:
     def control(self, rr: int) -> None:
         if rr == 0:
             self.state = RR_NO_DATA
-            self.data = {}
+            self._recorded = []
+            self._rows = []
             self._stop_ticking()
         elif rr == 2:
             self.start()
@@ -136,9 +163,9 @@ class Recorder:
             self.start()
 
     def start(self) -> None:
-        self.data = {sid: [] for sid in self.signals}
-        self._getters = [_GETTERS[sid] for sid in self.signals]
-        self._lists = [self.data[sid] for sid in self.signals]
+        self._recorded = list(self.signals)
+        self._rows = []
+        self._row = _row_getter(self._recorded)
         self._count = 1
         self.n = 0
         self.k0 = -1
@@ -158,8 +185,7 @@ class Recorder:
         self._count = self.gap
         if self.k0 < 0:
             self.k0 = servo.k
-        for get, lst in zip(self._getters, self._lists):
-            lst.append(get(servo))
+        self._rows.append(self._row(servo))
         self.n += 1
         if self.n >= self.length:
             self.state = RR_READY
@@ -170,9 +196,10 @@ class Recorder:
         """The BH=sid reply (without ';'). ``k_to_tm(k)`` gives TM (us) at loop sample k."""
         if self.state == RR_RECORDING:
             raise CommandError(codes.EC_NOT_WHILE_MOVING, "BH while the recorder runs")
-        if self.state != RR_READY or sid not in self.data:
+        if self.state != RR_READY or sid not in self._recorded:
             raise CommandError(codes.EC_OUT_OF_RANGE, f"BH={sid}: signal {sid} has no recorded data")
-        values = self.data[sid]
+        j = self._recorded.index(sid)
+        values = [r[j] for r in self._rows]
         typ = SIGNALS[sid][1]
         tm0 = k_to_tm(self.k0) & 0xFFFFFFFF
         if sid == 9:
