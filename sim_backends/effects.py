@@ -209,25 +209,78 @@ class AeroQuadratic(PlantEffect):
 
 # ---------------------------------------------------------------------------------------------- encoder
 class Backlash(Effect):
-    """Gearbox play: the motor encoder (before the gearbox) leads the crank by ``+width/2`` while the motor
-    pushes forward and lags by ``width/2`` while it brakes: ``offset = width/2 * tanh(tau / torque_scale_nm)``.
+    """Gearbox play as a state: the motor side (inertia ``J_m = motor_inertia_fraction * J_axis`` at the crank)
+    sits within a gap of ``width_deg`` around the crank. Pushing forward it rests on the front flank (the motor
+    encoder leads the crank by ``+width/2``); braking, on the rear one (``-width/2``). When the motor torque
+    ``tau`` reverses, the motor side leaves its flank and crosses the gap decoupled from the crank, its angle
+    relative to the crank ``delta`` driven by ``delta'' = tau / J_m - phi''_crank``, until it hits the other
+    flank (inelastic: the relative speed is lost). Crossing time from rest ``sqrt(2 width J_m / |tau|)``
+    (0.4 deg, J_m = 0.12 J_axis = 8.6e-5 kg m^2, 0.05 Nm: 4.9 ms; the default fraction 0.12 is the
+    nominal model's rotor share j_rotor / J_axis). The crank still receives the motor torque during the
+    crossing (the plant is not changed: a first-order simplification, the crossing is short).
 
-    Shows in: the drive's position (PX) minus the true crank angle (truth file) switches by ``width_deg`` with the
-    sign of the motor current (IQ); so a phase measured from the drives is wrong by up to ``width_deg`` where the
-    two motors' torques have opposite signs, and the wing motion (force sensor) jerks at torque reversals."""
+    Shows in: the drive's position PX minus the true crank angle (truth file) switches by ``width_deg`` with the
+    sign of the motor torque (IQ). The drive holds the *motor* on its reference, so the servo error (reference -
+    PX) keeps its size; the crank instead lags/leads PX by ``width/2`` with the torque sign, so the force sensor
+    (a function of the true crank motion) differs from the model along the PX motion by about
+    ``-width/2 sign(tau) dW/dphi``. At each torque reversal the drive sees the motor accelerate freely across the
+    gap and answers with a current spike (IQ). A phase measured from the drives is wrong by up to ``width_deg``
+    where the two motors' torques have opposite signs.
+
+    ``torque_scale_nm`` is kept for old configurations and is not used (the play is taken up by the motor-side
+    inertia, not by a torque-dependent smoothing)."""
 
     name = "backlash"
     kind = "encoder"
-    shows_in = "drive position PX vs true crank angle (+-width/2 with the sign of IQ)"
+    shows_in = ("drive position PX vs true crank angle (+-width/2 with the sign of IQ); FSM vs the model along PX; "
+                "current spikes at torque reversals")
     params = (Param("width_deg", "deg", 0.2, 0.0, 10.0, "total play at the crank"),
-              Param("torque_scale_nm", "Nm", 0.005, 1e-6, 1.0, "motor torque over which the play is taken up (tanh)"),
+              Param("motor_inertia_fraction", "-", 0.12, 0.01, 1.0,
+                    "motor-side inertia (rotor + gearbox input, at the crank) as a fraction of the axis inertia"),
+              Param("torque_scale_nm", "Nm", 0.005, 1e-6, 1.0, "unused (kept for old configurations)"),
               _AXIS)
 
-    def offsets_rad(self, tau1: float, tau2: float) -> tuple[float, float]:
+    #: step used when the caller gives no time step (the simulated drives' loop period) [s]
+    DEFAULT_DT_S = 2.5e-4
+
+    def __init__(self, **values: float) -> None:
+        super().__init__(**values)
+        self.j_motor_kgm2: float | None = None   # set by bind(); else from the default parameters
+        self.delta_rad = [0.0, 0.0]      # motor side relative to the crank (+ = ahead)
+        self.rate_rad_s = [0.0, 0.0]     # its rate
+
+    def bind(self, model) -> None:
+        """Take ``J_axis`` from the true model (called by the plant; else the default parameters' value)."""
+        self.j_motor_kgm2 = self.motor_inertia_fraction * float(model.params.j_axis_kgm2)
+        self.delta_rad, self.rate_rad_s = [0.0, 0.0], [0.0, 0.0]   # a new plant starts mid-gap
+
+    def offsets_rad(self, tau1: float, tau2: float, dt_s: float | None = None, acc1_rad_s2: float = 0.0,
+                    acc2_rad_s2: float = 0.0) -> tuple[float, float]:
+        """Advance the play by ``dt_s`` under the motor torques ``tau`` [Nm at the crank] and the crank
+        accelerations; return the encoder offsets (motor minus crank) [rad] of both cranks."""
+        if self.j_motor_kgm2 is None:
+            from rig.model import default_params
+
+            self.j_motor_kgm2 = self.motor_inertia_fraction * float(default_params().j_axis_kgm2)
         a1, a2 = self._axes(self.axis)
+        dt = self.DEFAULT_DT_S if dt_s is None else float(dt_s)
         h = 0.5 * math.radians(self.width_deg)
-        s = self.torque_scale_nm
-        return (h * math.tanh(tau1 / s) if a1 else 0.0, h * math.tanh(tau2 / s) if a2 else 0.0)
+        out = [0.0, 0.0]
+        for k, (on, tau, acc) in enumerate(((a1, tau1, acc1_rad_s2), (a2, tau2, acc2_rad_s2))):
+            if not on:
+                continue
+            rel = tau / self.j_motor_kgm2 - acc        # relative acceleration of the motor side
+            d, v = self.delta_rad[k], self.rate_rad_s[k]
+            if (d >= h and rel >= 0.0 and v >= 0.0) or (d <= -h and rel <= 0.0 and v <= 0.0):
+                v = 0.0                                 # resting on a flank, pressed against it
+            else:
+                v += rel * dt                           # crossing (semi-implicit Euler)
+                d += v * dt
+                if d >= h or d <= -h:
+                    d, v = math.copysign(h, d), 0.0     # hits the flank: inelastic
+            self.delta_rad[k], self.rate_rad_s[k] = d, v
+            out[k] = d
+        return out[0], out[1]
 
 
 # ---------------------------------------------------------------------------------------------- model changes
@@ -275,7 +328,15 @@ class MountTilt(ModelEffect):
     sensor frame is rotated, ``g = R_x(angle) g_nominal``.
 
     Shows in: the static load on the sensor (Fy = -m g sin(angle) of the moving parts and of the setup: the tare
-    holds it) and the gravity torque on the cranks (mean current at rest and its first harmonic)."""
+    holds it) and the gravity torque on the cranks (mean current at rest and its first harmonic). Tilt about x
+    leaves fx = 0 and changes the *dynamic* wrench only through Mx (the moving parts' total weight is a constant
+    force); checked: the simulator's wrench equals ``rig.model`` with gravity rotated to 1e-11.
+
+    Caveat (simulated rig): the plant starts at the nominal rest angle, which is no equilibrium once gravity is
+    rotated; with the motors off nothing holds the cranks (no static friction), so they fall (30 deg: 1 deg in
+    50 ms) until each drive's motor comes on, after the runner has set PX = 0. The recorded PX then is not
+    zero at the rest angle: on the 3-step test campaign at 30 deg the cranks were 0.9 deg and 2.6 deg off, which
+    explains the whole FSM residual (my/mz -23 %). A real rig's gearbox holds the cranks."""
 
     name = "mount_tilt"
     shows_in = "static Fy/Mz of the sensor (tare); gravity torque in IQ"

@@ -137,3 +137,60 @@ def test_run_tracer_clean_campaign_adds_nothing():
         assert rep["channels"][ch]["before"]["rms"] == pytest.approx(NOISE_A, rel=0.3)
     rep.pop("_signals"), rep.pop("_chosen", None)
     json.dumps(rep)
+
+
+def _play_motion(model, f_hz=2.0, T=1.5, fs=500.0):
+    t = np.arange(int(T * fs)) / fs
+    ref, dref, ddref = _reference(model, f_hz, t)
+    return t, ref, dref, ddref
+
+
+def test_backlash_column_is_the_first_order_wrench_of_the_crank_lagging_the_encoder_by_half_the_play():
+    """The simulator's play (sim_backends.effects.Backlash) puts the encoder width/2 ahead of the crank while the
+    motor pushes and behind while it brakes; the column per degree times the width must match the exact wrench
+    at the crank angles ``PX - offset`` minus the wrench at PX, to first order in the width."""
+    from rig.analysis.trace.runs import backlash_wrench_columns
+    from sim_backends import effects as fx
+
+    model = RigModel()
+    t, px, dphi, ddphi = _play_motion(model, 1.0)
+    tau = model.generalized_forces(px, dphi, ddphi)
+    assert (tau > 0).any() and (tau < 0).any()          # crank 2's torque reverses at 1 Hz: both flanks used
+    width = 0.5
+    e = fx.Backlash(width_deg=width)
+    e.bind(model)
+    off = np.empty_like(px)
+    for j in range(px.shape[0]):                        # the simulator's play, settled at each torque (static)
+        for _ in range(400):
+            o = e.offsets_rad(float(tau[j, 0]), float(tau[j, 1]), 2.5e-5)
+        off[j] = o
+    exact = model.reaction_wrench(px - off, dphi, ddphi) - model.reaction_wrench(px, dphi, ddphi)
+    col = backlash_wrench_columns(model, px, dphi, ddphi)
+    settled = np.all(np.abs(np.abs(off) - math.radians(width / 2)) < 1e-12, axis=1)
+    assert settled.mean() > 0.9
+    for ax in (1, 3):                                    # fz, mx
+        err = col[0][settled, ax] * width - exact[settled, ax]
+        assert np.sqrt(np.mean(err ** 2)) < 0.02 * np.sqrt(np.mean(exact[settled, ax] ** 2))
+    assert np.allclose(col[0], col[1] + col[2])
+    assert np.abs(col[1][:, 1]).max() > 0 and np.abs(col[2][:, 1]).max() > 0
+
+
+def test_backlash_in_the_fsm_is_found_with_its_width_on_a_synthetic_campaign():
+    """Measured wrench = model wrench at the true crank angles (PX - width/2 sign(tau)) plus noise; the tracer
+    ranks backlash first in the FSM group and estimates the width within 10 %."""
+    model = RigModel()
+    width = 4.0                                          # a 2 % contribution to the channels needs a few degrees
+    h = math.radians(width / 2)
+    rng = np.random.default_rng(5)
+    runs = []
+    for f in FREQS_HZ:
+        t, px, dphi, ddphi = _play_motion(model, f)
+        s = np.sign(model.generalized_forces(px, dphi, ddphi))
+        W = model.reaction_wrench(px - h * s, dphi, ddphi)
+        W = W + 0.002 * W.std(axis=0) * rng.standard_normal(W.shape)
+        runs.append(RunArrays(t, px, None, W))
+    rep = trace_runs(runs, model)
+    assert rep["ranking"]["fsm"][0]["name"].startswith("backlash"), rep["ranking"]["fsm"][:3]
+    mine = [e for e in rep["effects"] if e["name"] == "backlash"]
+    assert mine and mine[0]["parameters"]["axis"] == 0
+    assert mine[0]["parameters"]["width_deg"] == pytest.approx(width, rel=0.10)

@@ -124,11 +124,56 @@ def test_aero_quadratic_force_is_k_rate_squared_normal_to_the_wing_and_dissipate
 
 
 def test_backlash_offsets_the_encoder_by_half_the_width_with_the_torque_sign():
+    """PX - truth settles at +-width/2 with the sign of the motor torque (crank 1 only: axis=1)."""
     for cur, sign in ((1.0, 1.0), (-1.0, -1.0)):
         p = CoupledPlant(effects=[fx.Backlash(width_deg=0.4, axis=1)])
-        p.step(2.5e-4, (cur, cur))
-        assert math.degrees(p.crank_angle_rad(0) - p.true_crank_angle_rad(0)) == pytest.approx(0.2 * sign, rel=1e-6)
+        for _ in range(200):                       # 50 ms: far longer than the crossing (~1 ms at 0.28 Nm)
+            p.step(2.5e-4, (cur, cur))
+        assert math.degrees(p.crank_angle_rad(0) - p.true_crank_angle_rad(0)) == pytest.approx(0.2 * sign, rel=1e-9)
         assert p.crank_angle_rad(1) == p.true_crank_angle_rad(1)
+
+
+def test_backlash_switches_by_the_width_when_the_torque_reverses_in_the_crossing_time_of_the_motor_inertia():
+    """A reversal of the motor torque moves the motor side across the gap decoupled from the crank: from the
+    front flank to the rear one (a jump of -width in PX - truth), taking ``sqrt(2 width J_m / |tau|)`` from rest
+    relative to the crank (hand computation, constant relative acceleration tau / J_m - crank acceleration)."""
+    e = fx.Backlash(width_deg=0.4, motor_inertia_fraction=0.12)
+    e.bind(CoupledPlant().model)
+    jm = 0.12 * default_params().j_axis_kgm2
+    dt = 1e-6
+    for _ in range(100000):                        # onto the front flank
+        e.offsets_rad(0.05, 0.05, dt)
+    h = math.radians(0.2)
+    assert e.offsets_rad(0.05, 0.05, dt) == pytest.approx((h, h), rel=1e-12)
+    acc = 30.0                                     # crank acceleration [rad/s^2] during the crossing
+    rel = -0.05 / jm - acc
+    t_hand = math.sqrt(2 * (2 * h) / abs(rel))
+    t, off = 0.0, h
+    while off > -h:
+        off = e.offsets_rad(-0.05, -0.05, dt, acc, acc)[0]
+        t += dt
+        assert t < 10 * t_hand
+    assert off == pytest.approx(-h, rel=1e-12)     # the jump is the full width
+    assert t == pytest.approx(t_hand, rel=0.01)
+    # pressed on the rear flank it stays there while the torque keeps its sign
+    assert e.offsets_rad(-0.01, -0.01, dt)[0] == pytest.approx(-h, rel=1e-12)
+
+
+def test_backlash_under_a_reversing_current_stays_within_the_gap_and_reaches_both_flanks():
+    """A current reversing at 2 Hz: PX - truth stays within +-width/2 and rests on both flanks in turn."""
+    import numpy as np
+
+    e = fx.Backlash(width_deg=0.4)
+    p = CoupledPlant(effects=[e])
+    h = math.radians(0.2)
+    offs = []
+    for k in range(4000):                          # 1 s, a current reversing at 2 Hz
+        c = 0.3 * math.sin(2 * math.pi * 2.0 * k * 2.5e-4)
+        p.step(2.5e-4, (c, c))
+        offs.append(p.crank_angle_rad(0) - p.true_crank_angle_rad(0))
+    offs = np.array(offs)
+    assert np.all(np.abs(offs) <= h * (1 + 1e-12))
+    assert offs.max() == pytest.approx(h, rel=1e-9) and offs.min() == pytest.approx(-h, rel=1e-9)
 
 
 def test_inertia_error_scales_the_axis_inertia_at_rest():
@@ -158,6 +203,28 @@ def test_mount_tilt_turns_the_static_load_by_the_angle():
     assert w[1] == pytest.approx(m_moving * 9.81 * math.sin(a), rel=1e-9)
     assert w[2] == pytest.approx(-m_moving * 9.81 * math.cos(a), rel=1e-9)
 
+
+
+def test_mount_tilt_at_30_deg_changes_the_wrench_of_a_motion_by_a_constant_except_mx():
+    """Issue 6 follow-up: who is right about my/mz under tilt. By hand: rotating gravity about x changes each
+    body's weight force by a constant vector, so for the *same* motion Fy and Fz change by the total moving
+    weight turned (m g sin a, m g (cos a - 1)), My = -sum x_k Fz_k and Mz = sum x_k Fy_k change by nothing (the
+    two sides sit at x = +-x_s with equal masses), Fx stays 0, and only Mx (the weights' lever arms move)
+    varies with the motion. The simulator's wrench obeys that, so the my/mz change seen on tilted recordings
+    comes from the motion (the PX zero), not from the wrench."""
+    a = math.radians(30.0)
+    m_moving = 0.07 + 0.0183
+    p0, p1 = CoupledPlant(), CoupledPlant(effects=[fx.MountTilt(angle_deg=30.0)])
+    rng = np.random.default_rng(3)
+    phi = rng.uniform(0.0, 2 * math.pi, (40, 2))
+    dphi = rng.normal(0.0, 20.0, (40, 2))
+    ddphi = rng.normal(0.0, 300.0, (40, 2))
+    d = p1.wrench_of(phi, dphi, ddphi) - p0.wrench_of(phi, dphi, ddphi)
+    assert np.abs(d[:, 0]).max() < 1e-12
+    assert d[:, 1] == pytest.approx(np.full(40, m_moving * 9.81 * math.sin(a)), rel=1e-9)
+    assert d[:, 2] == pytest.approx(np.full(40, m_moving * 9.81 * (1 - math.cos(a))), rel=1e-9)
+    assert np.abs(d[:, 4:]).max() < 1e-12
+    assert np.ptp(d[:, 3]) > 1e-3                       # Mx: the tilted weights' moment follows the motion
 
 # ------------------------------------------------------------------------------------------ clock
 def test_clock_skew_changes_tm_rate_by_its_ppm():

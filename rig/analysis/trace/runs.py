@@ -20,7 +20,8 @@ Channels:
   ``1 / C(s)`` (target ``servo``) and ``clock_skew`` (ppm, per drive; target ``drive``). See :func:`_trace_servo`.
 
 Several runs (frequencies, phases) are traced together: look-alikes (Coulomb ~ const, viscous ~ omega,
-quadratic ~ omega^2) separate only across a campaign. ``backlash`` is NOT in the library yet.
+quadratic ~ omega^2) separate only across a campaign. ``backlash`` (width_deg, axis 0/1/2) is an FSM candidate:
+the crank lags/leads the encoder by width/2 with the sign of the torque (:func:`backlash_wrench_columns`).
 """
 
 from __future__ import annotations
@@ -286,9 +287,32 @@ def wrench_library(model, P: list[_Prepared], wm: list[np.ndarray], calibration=
     ddphi = np.concatenate([p.ddphi for p in P])
     tilt = (_tilted(model, 0.5).reaction_wrench(phi, dphi, ddphi) - _tilted(model, -0.5).reaction_wrench(phi, dphi, ddphi))
     cands.append(Candidate("mount_tilt", "fsm", st(tilt), ("angle_deg",), (-30.0,), (30.0,)))
+    for axis, col in backlash_wrench_columns(model, phi, dphi, ddphi).items():
+        cands.append(Candidate("backlash", "fsm", st(col), ("width_deg",), (0.0,), (10.0,), fixed={"axis": axis},
+                               group="backlash"))
     cands.append(Candidate("aero_quadratic", "fsm", st(aero_wrench_per_drag(model, phi, dphi)), ("drag_n_s2",),
                            (0.0,), (1.0,)))
     return cands
+
+
+def backlash_wrench_columns(model, phi, dphi, ddphi, step_rad: float = 1e-4) -> dict[int, np.ndarray]:
+    """Load change (n, 6) per degree of gearbox play, per ``axis`` variant (0 both cranks, 1, 2).
+
+    With play the drive's encoder (PX) sits on the motor side, which leads the crank by ``+width/2`` while the
+    motor pushes (torque > 0) and lags by ``width/2`` while it brakes, so the true crank angle is
+    ``phi_PX - width/2 sign(tau)`` and the wrench ``W(phi_PX) - sum_k width/2 sign(tau_k) dW/dphi_k`` to first
+    order. ``tau``: the nominal model's crank torques along the measured motion; ``dW/dphi_k`` by a central
+    difference of ``step_rad`` at fixed rates and accelerations."""
+    sgn = np.sign(model.generalized_forces(phi, dphi, ddphi))
+    half_per_deg = 0.5 * math.pi / 180.0
+    per = []
+    for k in range(2):
+        hp, hm = phi.copy(), phi.copy()
+        hp[:, k] += step_rad
+        hm[:, k] -= step_rad
+        dW = (model.reaction_wrench(hp, dphi, ddphi) - model.reaction_wrench(hm, dphi, ddphi)) / (2 * step_rad)
+        per.append(-half_per_deg * sgn[:, k:k + 1] * dW)
+    return {0: per[0] + per[1], 1: per[0], 2: per[1]}
 
 
 def aero_wrench_per_drag(model, phi, dphi) -> np.ndarray:
