@@ -68,6 +68,9 @@ def main() -> None:
     print(f"FSM: {len(t)} samples over {span:.1f} s at {args.rate:g} S/s x 6 channels; "
           f"dropped samples: {lost} (target 0)")
     print(f"CPU of the runner process: {cpu:.2f} s = {100 * cpu / wall:.1f} % of the run time (target <= 10 %)")
+    ticks = result.telemetry_hz * result.duration_s
+    print(f"ticks: {ticks:.0f} (both drives each), {1e6 * cpu / max(ticks, 1):.0f} us CPU per tick incl. FSM + "
+          f"recording; noisy ticks {result.noisy_ticks}, JVs re-sent {result.jv_reasserts}")
     print(f"file: {out.stat().st_size / 1e6:.1f} MB")
 
 

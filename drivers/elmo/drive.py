@@ -15,6 +15,9 @@ Rules kept here:
 
 from __future__ import annotations
 
+import errno
+import os
+import select
 import threading
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
@@ -45,6 +48,8 @@ DEFAULT_BAUD = 57600
 PROBE_BAUDS = (57600, 115200, 19200, 38400, 9600)
 # After a final reply that may be the error byte of a '<err>;?' reply, wait this many byte times for the '?'.
 SEMIQ_GRACE_BYTES = 3
+# Paced reading (quick-command lines): the first read waits for this share of the last same-shaped line's time.
+PACE_FRACTION = 0.6
 # Registers whose value is text; every other query answers a number (anything else is a garbled reply).
 TEXT_REGISTERS = frozenset({"VR"})
 # Error codes a corrupted byte can cause in a well-formed query: retried for idempotent lines only.
@@ -100,14 +105,30 @@ class _InFlight:
     t_write_ns: int
     deadline_ns: int
     received: bytearray = field(default_factory=bytearray)
+    # a reply begun and then quiet this long (ns) is incomplete for good: a terminator was garbled on the
+    # line, so a reply will never come — ElmoProtocolError at once instead of waiting for the deadline
+    quiet_ns: int | None = None
+    # paced reading: sleep until then before the first read (the replies' expected arrival), so the host
+    # wakes once per line instead of once per chunk the port delivers
+    wake_ns: int | None = None
+    shape: str | None = None
 
 
 def _name(key: Command) -> str:
     return key.mnemonic if key.index is None else f"{key.mnemonic}[{key.index}]"
 
 
+class _Replies(list):
+    """The replies of a line, with their values parsed once (``parsed``)."""
+
+    parsed: list[Value]
+
+
 def _sample(cmds: Sequence[Command], replies: Sequence[Reply], t_write_ns: int, t_done_ns: int) -> Sample:
-    return Sample({_name(c): parse_value(r.value) for c, r in zip(cmds, replies)}, t_write_ns, t_done_ns)
+    parsed = getattr(replies, "parsed", None)
+    if parsed is None:
+        parsed = [parse_value(r.value) for r in replies]
+    return Sample({_name(c): v for c, v in zip(cmds, parsed)}, t_write_ns, t_done_ns)
 
 
 def _as_command(item: str | Command) -> Command:
@@ -152,6 +173,7 @@ class ElmoDrive:
         self.stats = DriveStats()
         self._lock = threading.Lock()
         self._closed = False
+        self._reply_ns: dict[str, int] = {}  # paced reading: how long the last line of each shape took
         baud = getattr(port, "baudrate", None) or baudrate
         self._byte_time_s = 10.0 / float(baud)
         # reads block at most this long so that the overall deadline is kept closely
@@ -207,7 +229,8 @@ class ElmoDrive:
     def _exchange(self, commands: Sequence[Command]) -> tuple[list[Reply], int, int]:
         return self._receive(self._send(commands))
 
-    def _send(self, commands: Sequence[Command]) -> "_InFlight":
+    def _send(self, commands: Sequence[Command], quiet_s: float | None = None,
+              timeout_s: float | None = None) -> "_InFlight":
         texts = [c.text for c in commands]
         line = encode_line(commands)
         port = self.port
@@ -220,11 +243,22 @@ class ElmoDrive:
             raise ElmoConnectionError(self.name, f"write failed ({exc}); is the cable connected?") from exc
         self.stats.transactions += 1
         self.stats.bytes_written += len(line)
+        wake_ns = shape = None
+        if quiet_s is not None:
+            shape = "".join(c.mnemonic + ("=" if c.value is not None else ";") for c in commands)
+            last = self._reply_ns.get(shape)
+            if last is not None:
+                wake_ns = t_write + int(PACE_FRACTION * last)
         return _InFlight(ReplyParser(texts, echo=self.echo), "".join(texts), t_write,
-                         t_write + int(self.timeout_s * 1e9))
+                         t_write + int((self.timeout_s if timeout_s is None else timeout_s) * 1e9),
+                         quiet_ns=None if quiet_s is None else int(quiet_s * 1e9), wake_ns=wake_ns, shape=shape)
 
     def _receive(self, f: "_InFlight") -> tuple[list[Reply], int, int]:
         parser, command_text, received = f.parser, f.command_text, f.received
+        clock = self.clock
+        t_last = 0
+        if f.wake_ns is not None and clock.now_ns() < f.wake_ns:
+            clock.sleep_until_ns(f.wake_ns)
         while not parser.done:
             chunk = self._read_some(command_text, received, parser.min_remaining())
             if chunk:
@@ -233,8 +267,17 @@ class ElmoDrive:
                     parser.feed(chunk)
                 except ProtocolViolation as exc:
                     raise ElmoProtocolError(str(exc), command_text, bytes(received), self.name) from None
-            elif self.clock.now_ns() >= f.deadline_ns:
-                raise ElmoTimeout(command_text, self.timeout_s, bytes(received), self.name)
+                if f.quiet_ns is not None:
+                    t_last = clock.now_ns()
+            else:
+                now = clock.now_ns()
+                if now >= f.deadline_ns:
+                    raise ElmoTimeout(command_text, self.timeout_s, bytes(received), self.name)
+                if received and f.quiet_ns is not None and now - t_last >= f.quiet_ns:
+                    raise ElmoProtocolError(
+                        f"reply incomplete and the line quiet for {(now - t_last) * 1e-6:.0f} ms "
+                        f"({len(parser.replies)} of {len(parser.commands)} replies): a terminator was garbled",
+                        command_text, bytes(received), self.name)
         if parser.pending_semiq:
             # '<err>;?' order: the '?' may still be on its way
             grace = self.clock.now_ns() + int(SEMIQ_GRACE_BYTES * self._byte_time_s * 1e9) + 2_000_000
@@ -248,24 +291,51 @@ class ElmoDrive:
                         raise ElmoProtocolError(str(exc), command_text, bytes(received), self.name) from None
                     break
         t_done = self.clock.now_ns()
+        if f.shape is not None:
+            # converges on the replies' arrival: waking after it makes the next wait shorter
+            self._reply_ns[f.shape] = t_done - f.t_write_ns
         self.stats.bytes_read += len(received)
-        for rep in parser.replies:
-            cmd = rep.command
-            if rep.error or "=" in cmd or cmd[:2].upper() in TEXT_REGISTERS or cmd[:2].upper() in ACTION_MNEMONICS:
-                continue
-            if isinstance(parse_value(rep.value), str):
+        replies = _Replies(parser.replies)
+        replies.parsed = parsed = []
+        for rep in replies:
+            v = parse_value(rep.value)
+            parsed.append(v)
+            if type(v) is str and not rep.error:
+                cmd = rep.command
+                mn = cmd[:2].upper()
+                if "=" in cmd or mn in TEXT_REGISTERS or mn in ACTION_MNEMONICS:
+                    continue
                 raise ElmoProtocolError(f"garbled value {rep.value!r} for {cmd!r} (a number was expected)",
                                         command_text, bytes(received), self.name)
-        return parser.replies, f.t_write_ns, t_done
+        return replies, f.t_write_ns, t_done
 
     def _read_some(self, command_text: str, received: bytearray, at_least: int = 1) -> bytes:
         try:
+            fd = self._posix_fd()
+            if fd is not None:
+                return _posix_read(fd, self.port.timeout)
             n = self.port.in_waiting
             return self.port.read(max(n, at_least, 1))
         except (serial.SerialException, OSError) as exc:
             raise ElmoConnectionError(
                 self.name, f"read failed after {command_text!r} ({exc}); the drive or cable was lost"
             ) from exc
+
+    def end_partial_message(self) -> None:
+        """Write a bare terminator: it ends whatever half command the drive holds (a line cut short by an
+        interrupted write) and is ignored by a drive that holds none. Whatever the drive answers to it is for
+        the next transaction to discard. Errors are ignored (this precedes a shutdown)."""
+        try:
+            self.port.write(b";")
+        except (serial.SerialException, OSError):
+            pass
+
+    def _posix_fd(self) -> int | None:
+        """The file descriptor of an open POSIX serial port (a tty or pty), else None (URL handlers, tests)."""
+        port = self.port
+        if _PosixSerial is None or type(port) is not _PosixSerial or not port.is_open:
+            return None
+        return port.fd
 
     def _drain(self) -> None:
         """After a garbled or missing reply: end any half-received command in the drive with a bare
@@ -349,6 +419,63 @@ class ElmoDrive:
                 raise ValueError(f"read() takes queries only; {c.text!r} is an action or assignment")
         replies, t_w, t_d = self._transact_timed(cmds)
         return _sample(cmds, replies, t_w, t_d)
+
+    # ------------------------------------------------------------------ echo
+    def set_echo(self, on: bool) -> None:
+        """EO=1 / EO=0: the drive's echo on or off, and this driver's parsing with it.
+
+        Echo off halves what a telemetry read costs on the line (``PX;TM;VX;IQ;`` answers ~37 bytes instead of
+        ~49). Works whatever state the drive is in: the drive echoes ``EO=x;`` only if its echo was on when the
+        line arrived, so the answer is ``EO=x;;`` or ``;`` — the first byte tells which. Garbled or missing:
+        the line is drained and the echo state read back with ``EO;`` (answer ``EO;v;`` or ``v;``), retried.
+        Raises ElmoProtocolError when the drive's echo state cannot be established.
+        """
+        want = 1 if on else 0
+        cmd = f"EO={want};".encode("ascii")
+        last = "no attempt"
+        with self._lock:
+            for _ in range(1 + max(self.retries, 1)):
+                got = self._raw_exchange(cmd, (cmd + b";", b";"))
+                if got is not None:
+                    self.echo = bool(want)
+                    return
+                self._drain()
+                got = self._raw_exchange(b"EO;", (b"EO;0;", b"EO;1;", b"0;", b"1;"))
+                if got is not None:
+                    self.echo = got.startswith(b"EO")
+                    if got.endswith(f"{want};".encode()):
+                        self.echo = bool(want)
+                        return
+                    last = f"EO reads {got!r} after EO={want}"
+                else:
+                    last = "no clean answer to EO="
+                self._drain()
+        raise ElmoProtocolError(f"cannot set the drive's echo (EO={want}): {last}", f"EO={want};", port=self.name)
+
+    def _raw_exchange(self, line: bytes, answers: tuple[bytes, ...]) -> bytes | None:
+        """Write ``line`` and read until the bytes equal one of ``answers`` (None: garbled or timed out)."""
+        port = self.port
+        try:
+            if port.in_waiting:
+                port.reset_input_buffer()
+            port.write(line)
+            self.stats.transactions += 1
+            self.stats.bytes_written += len(line)
+            got = bytearray()
+            deadline = self.clock.now_ns() + int(self.timeout_s * 1e9)
+            longest = max(len(a) for a in answers)
+            while self.clock.now_ns() < deadline and len(got) < longest:
+                if bytes(got) in answers and not any(a.startswith(bytes(got)) and a != bytes(got) for a in answers):
+                    break
+                chunk = port.read(1)
+                if chunk:
+                    got += chunk
+                    if not any(a.startswith(bytes(got)) for a in answers):
+                        return None
+            self.stats.bytes_read += len(got)
+            return bytes(got) if bytes(got) in answers else None
+        except (serial.SerialException, OSError) as exc:
+            raise ElmoConnectionError(self.name, f"EO exchange failed ({exc}); is the cable connected?") from exc
 
     # ------------------------------------------------------------------ typed helpers
     def motor_on(self) -> None:
@@ -563,6 +690,31 @@ class ElmoDrive:
         return f"ElmoDrive({self.name!r})"
 
 
+try:  # the plain POSIX port class, read directly by select + os.read (see _posix_read)
+    from serial.serialposix import Serial as _PosixSerial
+except ImportError:  # pragma: no cover - Windows
+    _PosixSerial = None
+
+
+def _posix_read(fd: int, timeout_s: float | None) -> bytes:
+    """What has arrived on ``fd`` — waiting up to ``timeout_s`` for the first byte — in one ``select`` and one
+    ``os.read``: the same as pyserial's ``read(in_waiting or 1)`` without its per-call timeout objects and the
+    ``in_waiting`` ioctl (a third of the telemetry loop's CPU). Errors as pyserial raises them."""
+    try:
+        ready, _, _ = select.select([fd], [], [], timeout_s)
+        if not ready:
+            return b""
+        buf = os.read(fd, 4096)
+    except OSError as e:
+        if e.errno in (errno.EAGAIN, errno.EALREADY, errno.EWOULDBLOCK, errno.EINPROGRESS, errno.EINTR):
+            return b""
+        raise serial.SerialException(f"read failed: {e}") from e
+    if not buf:
+        raise serial.SerialException("device reports readiness to read but returned no data "
+                                     "(device disconnected or multiple access on port?)")
+    return buf
+
+
 def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout_s: float = 0.02) -> serial.SerialBase:
     """Open a serial port or URL (8N1, no flow control) with a clear error on failure."""
     try:
@@ -633,13 +785,18 @@ def _read_for(drive: ElmoDrive, n: int, timeout_s: float) -> bytes:
 
 def transact_concurrently(
     jobs: Sequence[tuple["ElmoDrive", Sequence[str | Command]]],
+    *,
+    quiet_s: float | None = None,
+    timeout_s: float | None = None,
 ) -> list[Sample | ElmoException]:
     """One line to each of several drives, written back to back, then all replies read.
 
     The lines travel on separate serial ports at the same time, so two drives cost one round trip, not
     two — from a single thread, deterministic on a virtual clock. Entries of the result are a ``Sample`` or
     the exception that drive raised (a failed idempotent line is retried alone, as ``transact`` would).
-    Locks are always released.
+    Locks are always released. ``quiet_s``: a reply begun and then silent this long is garbled for good
+    (ElmoProtocolError at once rather than a timeout) — for lines of quick commands only, never SV/BH.
+    ``timeout_s`` overrides the drives' own timeout for this line (a first, short attempt at a shutdown).
     """
     cmd_lists = [[_as_command(c) for c in cmds] for _, cmds in jobs]
     results: list[Sample | ElmoException | None] = [None] * len(jobs)
@@ -653,7 +810,7 @@ def transact_concurrently(
             drive._lock.acquire()
             locked[i] = True
             try:
-                inflight[i] = drive._send(cmds)
+                inflight[i] = drive._send(cmds, quiet_s, timeout_s)
             except ElmoException as exc:
                 results[i] = exc
         for i, ((drive, _), cmds) in enumerate(zip(jobs, cmd_lists)):

@@ -44,7 +44,13 @@ class Command:
 
     @property
     def text(self) -> str:
-        return encode_command(self.mnemonic, self.index, self.value)
+        """The encoded command (computed once; a Command is immutable)."""
+        try:
+            return self.__dict__["_text"]
+        except KeyError:
+            t = encode_command(self.mnemonic, self.index, self.value)
+            object.__setattr__(self, "_text", t)
+            return t
 
     @property
     def is_query(self) -> bool:
@@ -131,6 +137,8 @@ def parse_command(text: str) -> Command:
 def parse_value(text: str) -> Value:
     """A reply value: int if it has no decimal point or exponent, float if it does, else the text."""
     t = text.strip()
+    if t.isascii() and (t.isdigit() or (t[:1] in ("-", "+") and t[1:].isdigit())):
+        return int(t)  # the common case, without a regex (same result as _INT_RE)
     if _INT_RE.match(t):
         return int(t)
     if _FLOAT_RE.match(t):
@@ -163,6 +171,7 @@ class ReplyParser:
 
     def __init__(self, commands: Sequence[str], echo: bool = True) -> None:
         self.commands = list(commands)
+        self._cmd_bytes = [c.encode("latin-1") for c in self.commands]
         self.echo = echo
         self.replies: list[Reply] = []
         self._buf = bytearray()
@@ -191,8 +200,51 @@ class ReplyParser:
         return n
 
     def feed(self, data: bytes) -> None:
-        for b in data:
-            self._feed_byte(b)
+        """Consume received bytes. Plain ASCII without '?', CR or LF (the usual case) is taken a slice at a
+        time — echo compared by slice, values split at ';' — anything else byte by byte, with the same result."""
+        if not data:
+            return
+        if self.done or not data.isascii() or b"?" in data or b"\r" in data or b"\n" in data:
+            for b in data:
+                self._feed_byte(b)
+            return
+        self._feed_fast(bytes(data))
+
+    def _feed_fast(self, data: bytes) -> None:
+        i, n = 0, len(data)
+        cmds = self._cmd_bytes
+        while i < n:
+            if self.done:
+                for b in data[i:]:
+                    self._feed_byte(b)  # raises: bytes after the last reply
+                return
+            if self._stage == "echo":
+                cmd = cmds[self._i]
+                pos = self._echo_pos
+                take = min(len(cmd) - pos, n - i)
+                if data[i:i + take] != cmd[pos:pos + take]:
+                    for b in data[i:]:
+                        self._feed_byte(b)  # raises the exact echo mismatch
+                    return
+                i += take
+                pos += take
+                if pos == len(cmd):
+                    self._stage = "value"
+                    self._echo_pos = 0
+                else:
+                    self._echo_pos = pos
+                continue
+            j = data.find(b";", i)
+            if j < 0:
+                self._value += data[i:]
+                if len(self._value) > MAX_VALUE_BYTES:
+                    raise ProtocolViolation(f"reply value longer than {MAX_VALUE_BYTES} bytes without ';'")
+                return
+            self._value += data[i:j]
+            if len(self._value) > MAX_VALUE_BYTES:
+                raise ProtocolViolation(f"reply value longer than {MAX_VALUE_BYTES} bytes without ';'")
+            self._finish_value()
+            i = j + 1
 
     def _feed_byte(self, b: int) -> None:
         if b > 127:

@@ -10,7 +10,6 @@ line refitted.
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,8 +52,14 @@ class ClockMap:
     def __init__(self, window: int = 2000, refit_every: int = 10) -> None:
         if window < 4:
             raise ValueError(f"clock-map window must hold at least 4 pairs, got {window}")
-        self._tm: deque[int] = deque(maxlen=window)
-        self._host: deque[int] = deque(maxlen=window)
+        # ring buffers of the last ``window`` pairs (order does not matter to the fit; the newest is kept apart)
+        self._window = window
+        self._tm_buf = np.zeros(window, dtype=np.float64)
+        self._host_buf = np.zeros(window, dtype=np.float64)
+        self._n = 0  # pairs held
+        self._pos = 0  # next slot
+        self._last_tm = 0
+        self._last_host = 0
         self._unwrap = TmUnwrapper()
         self._refit_every = max(1, refit_every)
         self._since_fit = 0
@@ -63,19 +68,22 @@ class ClockMap:
     def plausible(self, tm_us: int, host_ns: int) -> bool:
         """Does this TM fit the last pair (it must advance like the host clock, within 1 % + 20 ms)? A TM whose
         digits were garbled on the line would otherwise fake a counter wrap and shift the whole map."""
-        if not self._tm:
+        if not self._n:
             return True
-        d_host = host_ns - self._host[-1]
-        d_tm_ns = ((int(tm_us) - self._tm[-1]) % TM_WRAP) * 1000
+        d_host = host_ns - self._last_host
+        d_tm_ns = ((int(tm_us) - self._last_tm) % TM_WRAP) * 1000
         return abs(d_tm_ns - d_host) <= 0.01 * abs(d_host) + 20_000_000
 
     def add(self, tm_us: int, host_ns: int) -> int:
         """Add a pair; returns the unwrapped TM."""
         tm = self._unwrap(tm_us)
-        self._tm.append(tm)
-        self._host.append(int(host_ns))
+        self._last_tm, self._last_host = tm, int(host_ns)
+        self._tm_buf[self._pos] = tm
+        self._host_buf[self._pos] = self._last_host
+        self._pos = (self._pos + 1) % self._window
+        self._n = min(self._n + 1, self._window)
         self._since_fit += 1
-        if self.fit is None and len(self._tm) >= 4 or self._since_fit >= self._refit_every:
+        if self.fit is None and self._n >= 4 or self._since_fit >= self._refit_every:
             self._refit()
         return tm
 
@@ -84,21 +92,20 @@ class ClockMap:
 
     def _refit(self) -> None:
         self._since_fit = 0
-        if len(self._tm) < 2:
+        n = self._n
+        if n < 2:
             return
-        tm = np.asarray(self._tm, dtype=np.float64)
-        host = np.asarray(self._host, dtype=np.float64)
-        ref = tm[-1]
-        x = tm - ref
-        h0 = host[-1]
-        y = host - h0
+        ref = float(self._last_tm)
+        x = self._tm_buf[:n] - ref
+        h0 = float(self._last_host)
+        y = self._host_buf[:n] - h0
         keep = np.ones(len(x), dtype=bool)
         for _ in range(2):
             if keep.sum() < 2 or np.ptp(x[keep]) == 0:
                 return
-            b, a = np.polyfit(x[keep], y[keep], 1)
+            b, a = _line_fit(x[keep], y[keep])
             r = y - (a + b * x)
-            mad = np.median(np.abs(r[keep] - np.median(r[keep]))) * 1.4826
+            mad = _median(np.abs(r[keep] - _median(r[keep]))) * 1.4826
             lim = 3.0 * max(mad, 1.0)
             new_keep = np.abs(r) <= lim
             if new_keep.sum() < max(2, len(x) // 2) or np.array_equal(new_keep, keep):
@@ -114,3 +121,22 @@ class ClockMap:
         if f is None:
             raise RuntimeError("the clock map has no fit yet; add at least 4 (TM, host) pairs")
         return f.offset_ns + f.ns_per_us * (tm_unwrapped_us - f.tm_ref_us)
+
+
+def _line_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Least-squares line y = a + b·x (slope, intercept), closed form about the means — what
+    ``np.polyfit(x, y, 1)`` returns, at a fraction of its cost."""
+    mx, my = x.mean(), y.mean()
+    dx = x - mx
+    b = float(np.dot(dx, y - my) / np.dot(dx, dx))
+    return b, float(my - b * mx)
+
+
+def _median(a: np.ndarray) -> float:
+    """``np.median`` by partition (several times faster on the clock map's 2000 pairs)."""
+    n = len(a)
+    h = n // 2
+    if n % 2:
+        return float(np.partition(a, h)[h])
+    p = np.partition(a, (h - 1, h))
+    return 0.5 * float(p[h - 1] + p[h])

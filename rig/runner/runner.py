@@ -34,18 +34,25 @@ from drivers.elmo import (
     ElmoTimeout,
     codes,
 )
-from drivers.elmo.drive import transact_concurrently
+from drivers.elmo.drive import NOISE_CODES, transact_concurrently
 from drivers.units import counts_to_deg, hz_to_counts_per_s
+from drivers.fsm import DaqError
 from rig.campaign import Step, estimated_duration_s, operator_change
 from rig.config import CampaignConfig, RigConfig
 from rig.runner.clockmap import ClockMap
-from rig.runner.interlocks import DriveReading, Interlock, default_interlocks
+from rig.runner.interlocks import DriveFault, DriveReading, Interlock, OverCurrent, default_interlocks
 from rig.runner.phase import AxisSample, PhaseEstimator, PhaseLock, PhaseTrajectory, measured_phase_deg, wrap_deg
 from rig.runner.fsm_pump import FsmPump
 from rig.runner.sampling import SamplePhase
 from rig.runner.session import RigSession
 
 TELEMETRY = ("PX", "TM", "VX", "IQ")
+# the commands of every tick, made once (each caches its encoded text)
+TELEMETRY_CMDS = tuple(Command(n) for n in TELEMETRY)
+STATUS_CMDS = (Command("MF"), Command("MO"))
+BG_CMD, JV_QUERY = Command("BG"), Command("JV")
+RAMP_TELEMETRY_CMDS = (Command("PX"), Command("VX"), Command("IQ"))
+CLOCK_REFIT_EVERY = 10  # ticks between refits of a drive's TM -> host map (20 costs 0.02° of phase accuracy at 4 Hz)
 STATUS_EVERY = 5  # ticks between MF;MO; reads (fault detection latency ~ 5 ticks)
 MAX_NOISY_TICKS = 5  # consecutive ticks with garbled/missing replies before the run ends
 PX_GATE_FRACTION = 0.25  # PX must advance as VX says to within this share of a tick's motion (+ PX_GATE_COUNTS)
@@ -54,6 +61,10 @@ RECORD_EVERY_S = 0.2  # telemetry batches; + the recorder's flush interval = the
 FLUSH_INTERVAL_S = 0.3
 PHASE_SETTLE_NS = 200_000_000  # after a planned phase move, before its errors count
 RESPONSE_LAG_LOOP_S = 0.005  # ~1/KP[3] of the position loop with the report's gains (187.5 /s)
+ECHO_OFF = True  # EO=0 while moving: a tick's replies cost ~37 instead of ~49 bytes per drive at the baud rate
+QUIET_S = 0.01  # a reply begun then silent this long lost a terminator on the line: garbled, not a lost port
+SHUTDOWN_FIRST_REPLY_S = 0.02  # the shutdown line's first attempt; then MO=0 again with the drive's timeout
+JV_REASSERTS = 2  # attempts to re-assert a JV whose read-back differs (or whose line came back garbled)
 
 
 def _raw_phase_layout():
@@ -117,6 +128,7 @@ class RunResult:
     telemetry_hz: float = 0.0
     duration_s: float = 0.0
     noisy_ticks: int = 0
+    jv_reasserts: int = 0
 
     def as_dict(self) -> dict:
         return {
@@ -129,6 +141,7 @@ class RunResult:
             "telemetry_hz": self.telemetry_hz,
             "duration_s": self.duration_s,
             "noisy_ticks": self.noisy_ticks,
+            "jv_reasserts": self.jv_reasserts,
             "steps": [s.as_dict() for s in self.steps],
         }
 
@@ -146,6 +159,22 @@ class Ui:
 
 
 # ---------------------------------------------------------------------------------------------- helpers
+# What the drive answers to a tick's command garbled on its way (a letter: bad command/index/meaning; a
+# terminator: syntax; a digit: out of range, too long; a framing error: 32; a digit of a reply turned into
+# '?' looks like an error reply, and EC then says 0, no error). The runner's own lines are
+# well-formed and within the limits checked before anything moved, so on them these codes mean line noise.
+LINE_NOISE_CODES = NOISE_CODES | {0, codes.EC_BAD_INDEX, codes.EC_NO_INTERPRETER_MEANING, codes.EC_OUT_OF_RANGE,
+                                  codes.EC_TOO_LONG_NUMBER}
+
+
+def _is_line_noise(r) -> bool:
+    """A garbled reply, or the drive refusing a command that the line garbled on its way."""
+    if isinstance(r, ElmoProtocolError):
+        return True
+    # an error code the drive does not have (or an EC reply that did not parse, -1) was garbled itself
+    return isinstance(r, ElmoError) and (r.code in LINE_NOISE_CODES or r.code not in codes.ERROR_MEANINGS)
+
+
 def _line_bytes(cmds: list[Command]) -> int:
     return sum(len(c.text) for c in cmds)
 
@@ -207,7 +236,7 @@ class Runner:
         self.cpr = [dc.counts_per_rev for dc in self.cfg.drives]
         self.dirs = [dc.direction for dc in self.cfg.drives]
         self.byte_ns = [10e9 / dc.baud for dc in self.cfg.drives]
-        self.maps = [ClockMap(), ClockMap()]
+        self.maps = [ClockMap(refit_every=CLOCK_REFIT_EVERY), ClockMap(refit_every=CLOCK_REFIT_EVERY)]
         self.sampling = [SamplePhase(dc.loop_period_us) for dc in self.cfg.drives]
         self.lock = PhaseLock(self.cpr[1])
         # how a new jog speed shows in the position: the drive's SF smoothing (about half of SF) plus the
@@ -220,6 +249,9 @@ class Runner:
         self.fsm_over_range: str | None = None
         self.fsm: FsmPump | None = None
         self.noisy_ticks = 0  # ticks skipped for line noise (garbled or missing replies)
+        self.jv_reasserts = 0  # JVs sent again: read back different (garbled on the line), or on a garbled line
+        self._bg_pending = [False, False]  # a JV read back as sent, to be begun by the next line's BG
+        self._jv_mismatch_run = [0, 0]
         self._noise_run = 0
         self._last_good: list[AxisSample] | None = None
         # telemetry buffers (flushed to the recorder every RECORD_EVERY_S)
@@ -245,6 +277,7 @@ class Runner:
         safety = self.cfg.safety
         for d, dc in zip(self.s.drives, self.cfg.drives):
             try:
+                d.set_echo(True)  # whatever a previous (crashed) run left: start-up writes are checked by echo
                 vr = str(d.query("VR"))
                 if dc.expect_firmware not in vr:
                     problems.append(f"{dc.name}: VR {vr!r} does not contain {dc.expect_firmware!r}")
@@ -307,7 +340,7 @@ class Runner:
 
     # -------------------------------------------------------------- main
     def run(self) -> RunResult:
-        from rig.recorder import RunManifest, RunRecorder, manifest_path_for
+        from rig.recorder import RecorderError, RunManifest, RunRecorder, manifest_path_for
 
         clock = self.clock
         rec = None
@@ -333,10 +366,20 @@ class Runner:
                 "tare": self._tare_dict(),
                 **self.metadata,
             }
-            rec = RunRecorder(self.run_file, metadata=meta, clock=clock, flush_interval_s=FLUSH_INTERVAL_S)
-            rec.add_proto_topic("/phase/raw", RAW_PHASE)
-            manifest = RunManifest.create(self.run_file, campaign=self.camp.name,
-                                          resumed_from=self.resumed_from)
+            try:
+                rec = RunRecorder(self.run_file, metadata=meta, clock=clock, flush_interval_s=FLUSH_INTERVAL_S)
+                rec.add_proto_topic("/phase/raw", RAW_PHASE)
+                manifest = RunManifest.create(self.run_file, campaign=self.camp.name,
+                                              resumed_from=self.resumed_from)
+            except RecorderError as exc:  # (ManifestError is a RecorderError) nothing has moved yet
+                if rec is not None:  # the file was begun but the run cannot be recorded: leave nothing behind
+                    started, rec = rec, None
+                    try:
+                        started.close()
+                    except RecorderError:
+                        pass
+                    self.run_file.unlink(missing_ok=True)
+                raise StartupError(f"refusing to start: cannot record the run: {exc}") from None
             self._event(rec, "run_start", f"campaign {self.camp.name}: {len(self.steps)} steps")
             rec.write_json("/campaign", clock.now_ns(), {
                 "name": self.camp.name, "state": "resumed" if self.resumed_from is not None else "started",
@@ -353,9 +396,11 @@ class Runner:
             reason, fault = str(exc), True
         except KeyboardInterrupt:
             reason, fault = "Ctrl-C", False
+        except RecorderError as exc:  # disk full, output folder not writable, manifest not writable
+            reason, fault = f"recording failed: {exc}", True
         except Exception as exc:  # noqa: BLE001 - any bug still ends with the motors off
             reason, fault = f"internal error: {type(exc).__name__}: {exc}", True
-        problems, motors_off = self._shutdown(rec, fault, reason)
+        problems, motors_off = self._shutdown_safely(rec, fault, reason)
         if manifest is not None:
             try:
                 if reason == "finished":
@@ -377,6 +422,7 @@ class Runner:
             telemetry_hz=self.n_ticks / duration if duration > 0 else 0.0,
             duration_s=duration,
             noisy_ticks=self.noisy_ticks,
+            jv_reasserts=self.jv_reasserts,
         )
 
     # -------------------------------------------------------------- the loop
@@ -385,10 +431,16 @@ class Runner:
         camp = self.camp
         tick_ns = int(1e9 / camp.telemetry_hz)
         ramp = camp.ramp_hz_per_s
-        for d in self.s.drives:
-            d.motor_on()
-        for d in self.s.drives:
-            d.jog(0)
+        if ECHO_OFF:
+            for d in self.s.drives:
+                try:
+                    d.set_echo(False)
+                except ElmoException as exc:
+                    raise RunAbort(f"serial error on {d.name}: {exc}") from None
+        for i in range(2):
+            self._motor_on(i)
+        for i in range(2):
+            self._jog_verified(i, 0)
         f_cmd = 0.0  # commanded crank frequency (ramped)
         trim = 0.0  # crank 2 speed trim, counts/s
         sent_jv = [0, 0]
@@ -441,34 +493,27 @@ class Runner:
                 v_nom = [hz_to_counts_per_s(f_cmd, c) * d for c, d in zip(self.cpr, self.dirs)]
                 extra = traj.feedforward_counts_s(now)
                 jv = [int(round(v_nom[0])), int(round(v_nom[1] + (trim + extra) * self.dirs[1]))]
-                # telemetry first, so both drives sample PX at the same moment after the write; the motion
-                # update rides at the end of the same line (it takes effect ~1 ms later, one line per tick)
+                # a new speed is set and read back (JV=v;JV;) at the end of one tick's line and begun (BG;) at
+                # the start of the next one, only if the read-back said v: a JV garbled on the line never runs
                 status_tick = self.n_ticks % STATUS_EVERY == 0
-                lines = [[Command(n) for n in TELEMETRY], [Command(n) for n in TELEMETRY]]
-                for i in range(2):
-                    if status_tick:
-                        lines[i] += [Command("MF"), Command("MO")]
-                    if jv[i] != sent_jv[i]:
-                        lines[i] += [Command("JV", None, jv[i]), Command("BG")]
-                results = transact_concurrently([(self.d1, lines[0]), (self.d2, lines[1])])
+                lines, lead = self._motion_lines(TELEMETRY_CMDS, status_tick, jv, sent_jv)
+                results = transact_concurrently([(self.d1, lines[0]), (self.d2, lines[1])], quiet_s=QUIET_S)
                 readings: list[DriveReading] = []
                 samples: list[AxisSample] = []
                 if self._line_noise(rec, results, now):
-                    # a garbled reply on a line with a motion update is not re-sent blindly: this tick is
-                    # skipped and the next one sends fresh absolute JVs (the drive may or may not have taken
-                    # the last ones)
-                    sent_jv = [None, None]
+                    self._settle_jv(results, jv, sent_jv)
                     clock.sleep_until_ns(now + tick_ns)
                     continue
                 self._raise_for(results)
+                self._settle_jv(results, jv, sent_jv)
                 garbled = False
                 for i, r in enumerate(results):
                     name = self.cfg.drives[i].name
-                    sent_jv[i] = jv[i]
                     tm = int(r["TM"])
-                    # the drive read TM when the "TM;" terminator (byte 6 of the line) reached it; the PX query
-                    # came three bytes earlier and reports the drive's latest loop sample before that
-                    t_tm = r.t_write_ns + 6 * self.byte_ns[i]
+                    # the drive read TM when the "TM;" terminator (byte 6 of the telemetry, after a leading
+                    # "BG;" if any) reached it; the PX query came three bytes earlier and reports the drive's
+                    # latest loop sample before that
+                    t_tm = r.t_write_ns + (6 + lead[i]) * self.byte_ns[i]
                     if not self.maps[i].plausible(tm, int(t_tm)):
                         garbled = True  # a TM garbled on the line: it would fake a counter wrap
                         break
@@ -494,8 +539,13 @@ class Runner:
                     garbled = not self._px_consistent(samples)
                 raw = None if garbled else measured_phase_deg(samples[0], samples[1], self.cpr[0])
                 if raw is None:
+                    # values out of line are garbled digits — or a drive that just faulted (a jam: PX stops
+                    # while the speed command runs on): read MF and MO on their own before calling it noise
+                    self._check_fault_directly(now, results)
                     if self._count_noise(rec, "telemetry value out of line (garbled)"):
-                        sent_jv = [None, None]
+                        # an extra ';' made on the line can leave a reply's tail in flight: resynchronise
+                        for d in self.s.drives:
+                            d._drain()
                         clock.sleep_until_ns(now + tick_ns)
                         continue
                     raise RunAbort(f"serial error: {MAX_NOISY_TICKS} ticks in a row with garbled telemetry")
@@ -518,10 +568,7 @@ class Runner:
                 if checked:
                     errs.append(err)
                 self._confirm_status(readings)
-                for lock in self.interlocks:
-                    why = lock.check(now, readings, err, checked and camp.phase_strategy == "lock")
-                    if why:
-                        raise RunAbort(why)
+                self._check_interlocks(now, readings, err, checked and camp.phase_strategy == "lock")
                 self._poll_fsm(rec)
                 self.n_ticks += 1
                 if now - self._last_record_ns >= RECORD_EVERY_S * 1e9:
@@ -569,10 +616,108 @@ class Runner:
         ``MAX_NOISY_TICKS`` times in a row: count it and carry on. A lost port, a drive's refusal or a run of
         noisy ticks still ends the run (through ``_raise_for``)."""
         bad = [r for r in results if isinstance(r, ElmoException)]
-        # only garbled replies: a missing reply (timeout) means the drive cannot be watched — that ends the run
-        if not bad or not all(isinstance(r, ElmoProtocolError) for r in bad):
+        # only garbled replies (or the drive refusing a command the line garbled: EC 2/19/32/162): a missing
+        # reply (timeout) means the drive cannot be watched — that ends the run
+        if not bad or not all(_is_line_noise(r) for r in bad):
             return False
         return self._count_noise(rec, str(bad[0]))
+
+    def _motion_lines(self, telemetry, status_tick: bool, jv: list[int], sent_jv: list) -> tuple[list, list[int]]:
+        """Each drive's line of this tick: ``BG;`` first if a verified JV waits to begin, the telemetry,
+        ``MF;MO;`` on status ticks, then ``JV=v;JV;`` when the speed changes. Returns the lines and the bytes
+        before the telemetry on each (3 with the leading BG)."""
+        lines, lead = [], []
+        for i in range(2):
+            line = [BG_CMD] if self._bg_pending[i] else []
+            lead.append(3 if self._bg_pending[i] else 0)
+            line += telemetry
+            if status_tick:
+                line += STATUS_CMDS
+            if jv[i] != sent_jv[i]:
+                line += [Command("JV", None, jv[i]), JV_QUERY]
+            lines.append(line)
+        return lines, lead
+
+    def _settle_jv(self, results, jv: list[int], sent_jv: list) -> None:
+        """After a tick: a JV read back as sent waits for the next line's BG; one read back different (garbled
+        on the line: never begun) or on a failed line is sent again next tick."""
+        for i, r in enumerate(results):
+            if isinstance(r, ElmoException):
+                # unknown what the drive took: the next line sets and reads back JV again before any BG
+                if sent_jv[i] != jv[i]:
+                    self.jv_reasserts += 1  # this line carried a JV
+                sent_jv[i] = None
+                self._bg_pending[i] = False
+                continue
+            self._bg_pending[i] = False  # a leading BG ran
+            if "JV" not in r.values:
+                continue
+            if int(r["JV"]) == jv[i]:
+                sent_jv[i] = jv[i]
+                self._bg_pending[i] = True
+                self._jv_mismatch_run[i] = 0
+            else:
+                sent_jv[i] = None
+                self.jv_reasserts += 1
+                self._jv_mismatch_run[i] += 1
+                if self._jv_mismatch_run[i] > MAX_NOISY_TICKS:
+                    raise RunAbort(f"serial error on {self.cfg.drives[i].name}: JV reads {r['JV']} after "
+                                   f"JV={jv[i]}, {self._jv_mismatch_run[i]} times in a row")
+
+    def _jog_verified(self, i: int, v: int) -> None:
+        """``JV=v;JV;`` until the read-back says ``v``, then ``BG;`` (JV is an absolute speed and BG while
+        jogging applies the JV held: neither is a blind repeat of a move)."""
+        d = self.s.drives[i]
+        for _ in range(JV_REASSERTS + 1):
+            (r,) = transact_concurrently([(d, [Command("JV", None, v), JV_QUERY])], quiet_s=QUIET_S)
+            if isinstance(r, ElmoException) and not _is_line_noise(r):
+                self._raise_for([r] if i == 0 else [None, r])
+            if isinstance(r, ElmoException) or int(r["JV"]) != v:
+                d._drain()
+                continue
+            (r,) = transact_concurrently([(d, [BG_CMD])], quiet_s=QUIET_S)
+            if not isinstance(r, ElmoException):
+                return
+            if not _is_line_noise(r):
+                self._raise_for([r] if i == 0 else [None, r])
+            d._drain()
+        raise RunAbort(f"serial error on {self.cfg.drives[i].name}: JV={v} could not be set, read back and begun")
+
+    def _motor_on(self, i: int) -> None:
+        """MO=1 on drive ``i``; a reply garbled on the line is settled by reading MO back (MO=1 is sent again
+        only when MO reads 0: not a blind repeat)."""
+        d = self.s.drives[i]
+        for _ in range(2):
+            try:
+                d.motor_on()
+                return
+            except ElmoException as exc:
+                if not (_is_line_noise(exc) or isinstance(exc, ElmoTimeout)):
+                    raise RunAbort(self._explain_refusal(i, exc) if isinstance(exc, ElmoError)
+                                   else f"serial error on {d.name}: {exc}") from None
+            try:
+                if d.query_int("MO") == 1:
+                    return
+            except ElmoException as exc:
+                raise RunAbort(f"serial loss on {d.name}: {exc}") from None
+        raise RunAbort(f"serial error on {d.name}: MO=1 did not take (line noise?)")
+
+    def _reassert_jv(self, i: int, v: int, count: bool = True) -> bool:
+        """``JV=v;BG;JV;`` to drive ``i`` until the read-back says ``v`` (at most JV_REASSERTS lines).
+        JV is an absolute speed, so sending it again is the same command, not a blind repeat of a move."""
+        d = self.s.drives[i]
+        for _ in range(JV_REASSERTS):
+            d._drain()  # a garbled reply may have left bytes in flight
+            (r,) = transact_concurrently([(d, [Command("JV", None, v), Command("BG"), Command("JV")])],
+                                         quiet_s=QUIET_S)
+            if isinstance(r, ElmoException):
+                if _is_line_noise(r):
+                    continue
+                self._raise_for([r] if i == 0 else [None, r])
+            elif int(r["JV"]) == v:
+                self.jv_reasserts += count
+                return True
+        return False
 
     def _confirm_status(self, readings: list[DriveReading]) -> None:
         """A motor failure or motor-off seen in telemetry is read again on its own before it ends the run: a
@@ -587,6 +732,39 @@ class Runner:
                 rd.mf, rd.mo = int(vals["MF"]), int(vals["MO"])
             except ElmoException:
                 pass  # keep what telemetry said: the check then ends the run
+
+    def _check_fault_directly(self, now: int, results) -> None:
+        """MF and MO of each drive read on their own; a latched fault or a motor turned off ends the run."""
+        readings = []
+        for i, (d, r) in enumerate(zip(self.s.drives, results)):
+            try:
+                vals = d.read("MF", "MO")
+                if int(vals["MF"]) or int(vals["MO"]) == 0:
+                    vals = d.read("MF", "MO")  # confirmed as _confirm_status does: a real fault reads twice
+            except ElmoException:
+                continue  # the line is noisy: the next ticks tell
+            readings.append(DriveReading(self.cfg.drives[i].name, int(r["PX"]), float(r["VX"]), float(r["IQ"]),
+                                         int(vals["MF"]), int(vals["MO"])))
+        for lock in self.interlocks:
+            if isinstance(lock, DriveFault):
+                why = lock.check(now, readings, None, False)
+                if why:
+                    raise RunAbort(why)
+
+    def _check_interlocks(self, now: int, readings: list[DriveReading], err: float | None, checked: bool) -> None:
+        """Every interlock; an over-current seen in telemetry is read again (IQ alone) before it ends the run:
+        a digit garbled on the line must not pass for a current. A real over-current reads the same twice."""
+        for lock in self.interlocks:
+            why = lock.check(now, readings, err, checked)
+            if why and isinstance(lock, OverCurrent):
+                for d, rd in zip(self.s.drives, readings):
+                    try:
+                        rd.iq_a = float(d.read("IQ")["IQ"])
+                    except ElmoException:
+                        pass  # keep what telemetry said: the check then ends the run
+                why = lock.check(now, readings, err, checked)
+            if why:
+                raise RunAbort(why)
 
     def _px_consistent(self, samples: list[AxisSample]) -> bool:
         """Each drive's PX advances as its VX says since the last good tick (a digit garbled on the line makes
@@ -632,7 +810,8 @@ class Runner:
         tick_ns = int(1e9 / self.camp.telemetry_hz)
         last = clock.now_ns()
         k = 0
-        while f_cmd > 0:
+        sent: list = [None, None]
+        while f_cmd > 0 or self._bg_pending != [False, False] or sent != [0, 0]:
             now = clock.now_ns()
             if self._stop_request:
                 raise RunAbort(self._stop_request, fault=False)
@@ -643,22 +822,20 @@ class Runner:
             jv = [int(round(hz_to_counts_per_s(f_cmd, c) * d)) for c, d in zip(self.cpr, self.dirs)]
             status_tick = k % STATUS_EVERY == 0
             k += 1
-            lines = []
-            for i in range(2):
-                line = [Command("PX"), Command("VX"), Command("IQ")]
-                if status_tick:
-                    line += [Command("MF"), Command("MO")]
-                lines.append(line + [Command("JV", None, jv[i]), Command("BG")])
-            res = transact_concurrently([(self.d1, lines[0]), (self.d2, lines[1])])
+            lines, _ = self._motion_lines(RAMP_TELEMETRY_CMDS, status_tick, jv, sent)
+            res = transact_concurrently([(self.d1, lines[0]), (self.d2, lines[1])], quiet_s=QUIET_S)
+            if rec is not None and self._line_noise(rec, res, now):
+                self._settle_jv(res, jv, sent)
+                clock.sleep_until_ns(now + tick_ns)
+                continue
             self._raise_for(res)
+            self._settle_jv(res, jv, sent)
+            self._noise_run = 0
             readings = [DriveReading(self.cfg.drives[i].name, int(r["PX"]), float(r["VX"]), float(r["IQ"]),
                                      int(r["MF"]) if status_tick else None, int(r["MO"]) if status_tick else None)
                         for i, r in enumerate(res)]
             self._confirm_status(readings)
-            for lock in self.interlocks:
-                why = lock.check(now, readings, None, False)
-                if why:
-                    raise RunAbort(why)
+            self._check_interlocks(now, readings, None, False)
             if rec is not None:
                 self._poll_fsm(rec)
             clock.sleep_until_ns(now + tick_ns)
@@ -724,18 +901,42 @@ class Runner:
     def _poll_fsm(self, rec) -> None:
         if self.fsm is None:
             return
-        for b in self.fsm.poll():
+        try:
+            blocks = self.fsm.poll()
+        except DaqError as exc:  # an overrun (NI -200279) or a dead DAQ: force data lost -> end the run
+            raise RunAbort(f"force sensor failed: {type(exc).__name__}: {exc}") from None
+        for b in blocks:
             rec.write_fsm(b.times_ns(), volts=b.volts, wrench=b.wrench)
         if self.fsm.over_range and not self.fsm_over_range:
             self.fsm_over_range = self.fsm.over_range
 
     # -------------------------------------------------------------- shutdown
+    def _shutdown_safely(self, rec, fault: bool, reason: str) -> tuple[list[str], bool | None]:
+        """``_shutdown`` that nothing cuts short: a Ctrl-C or an exception inside it (a second Ctrl-C, a bug, a
+        line failing in an unexpected way) is noted and the whole stop is done again (ST;MO=0 is idempotent,
+        closing the recording too), at most three times."""
+        notes: list[str] = []
+        for _ in range(3):
+            try:
+                problems, motors_off = self._shutdown(rec, fault, reason)
+                return notes + problems, motors_off
+            except KeyboardInterrupt:
+                notes.append("Ctrl-C during shutdown: ignored, the stop was carried on")
+            except Exception as exc:  # noqa: BLE001
+                notes.append(f"internal error during shutdown ({type(exc).__name__}: {exc}); the stop was carried on")
+        return notes + ["shutdown did not complete after 3 attempts: check that both motors are off"], None
+
     def _shutdown(self, rec, fault: bool, reason: str) -> tuple[list[str], bool | None]:
         """ST then MO=0 on both drives, each attempted whatever happened before; then the recording."""
         problems: list[str] = []
         # one line "ST;MO=0;" to both drives, written back to back: the drive executes both commands as they
         # arrive (≈ 1.4 ms at 57600 baud), whether or not its reply comes back in time
-        res = transact_concurrently([(d, [Command("ST"), Command("MO", None, 0)]) for d in self.s.drives])
+        # a bare ';' first ends any half command an interrupted tick left in a drive (else "ST" would be glued
+        # to it and refused); a first short attempt (the replies take ~2 ms), then MO=0 alone with the retries
+        for d in self.s.drives:
+            d.end_partial_message()
+        res = transact_concurrently([(d, [Command("ST"), Command("MO", None, 0)]) for d in self.s.drives],
+                                    quiet_s=QUIET_S, timeout_s=SHUTDOWN_FIRST_REPLY_S)
         for d, r in zip(self.s.drives, res):
             if isinstance(r, ElmoError) and r.command == "ST;" and r.code == codes.EC_MOTOR_MUST_BE_ON:
                 continue  # ST with the motor already off: MO=0 on the same line still ran
@@ -753,6 +954,12 @@ class Runner:
                     problems.append(f"{d.name}: MO still 1 after MO=0")
             except ElmoException:
                 motors_off = None  # cannot confirm over a lost line
+        for d in self.s.drives:
+            if not d.echo:
+                try:
+                    d.set_echo(True)  # leave the drive as it powers up, for any other tool
+                except ElmoException:
+                    pass  # a lost line (said above); the next start-up sets the echo whatever it is
         if self.fsm is not None:
             try:
                 self.fsm.stop()
