@@ -2,6 +2,9 @@
 
     python bench/fault_matrix.py            # runs pytest on tests/reliability, prints and writes the table
 
+The sections "## Bad input: fuzz cases tried" (bench/fuzz_report.py --write) and "## Soak" (bench/soak.py
+--write) of docs/reliability.md are kept as they are.
+
 The figures are measured on the virtual clock of the simulated rig: fault -> detection (the runner enters its
 shutdown) -> motors off (the first MO=0 each reachable drive received after its final ST; the later of the two).
 """
@@ -13,6 +16,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,22 +30,41 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "matrix.json"
         env = {**os.environ, "RIG_FAULT_MATRIX_JSON": str(out)}
-        proc = subprocess.run([sys.executable, "-m", "pytest", "tests/reliability", "-q", "-p", "no:cacheprovider"],
-                              cwd=ROOT, env=env, capture_output=True, text=True)
+        t0 = time.monotonic()
+        proc = subprocess.run([sys.executable, "-m", "pytest", "tests/reliability/test_fault_matrix.py", "-q",
+                               "-p", "no:cacheprovider"], cwd=ROOT, env=env, capture_output=True, text=True)
+        wall = time.monotonic() - t0
         lines = [ln for ln in proc.stdout.splitlines() if " passed" in ln or " failed" in ln or " xfailed" in ln]
         summary = lines[-1].strip("= ") if lines else proc.stderr[-300:]
         cells = json.loads(out.read_text()) if out.exists() else []
     rows = []
     for c in cells:
         status = "pass" if c["ok"] else ("FAIL (known, xfail)" if c.get("xfail") else "FAIL")
-        reason = c["reason"].split(" /")[0][:90].replace("|", "\\|")
+        said = c["reason"] if c["reason"] != "finished" or not c.get("problems") else (
+            "finished; shutdown: " + c["problems"][0])
+        reason = said.split(" /")[0][:100].replace("|", "\\|")
+        rec = c.get("recording", "")
+        if "lost_s" in c:
+            rec += f", {c['lost_s']:.2f} s lost"
         rows.append(f"| {c['fault']} | {c['moment']} | {status} | {_ms(c, 'fault_to_detect_ms')} | "
                     f"{_ms(c, 'detect_to_off_ms')} | {_ms(c, 'fault_to_off_ms')} | "
-                    f"{'null' if c['motors_off'] is None else str(c['motors_off']).lower()} | {c.get('recording', '')} | "
+                    f"{'null' if c['motors_off'] is None else str(c['motors_off']).lower()} | {rec} | "
                     f"{reason} |")
     n_ok = sum(c["ok"] for c in cells)
     known = sorted({c["xfail"] for c in cells if c.get("xfail") and not c["ok"]})
     det = [c["detect_to_off_ms"] for c in cells if c["ok"] and "detect_to_off_ms" in c]
+    cpu = sum(c.get("cpu_s", 0.0) for c in cells)
+    faults = list(dict.fromkeys(c["fault"] for c in cells))
+    per_fault = []
+    for f in faults:
+        d = [c["detect_to_off_ms"] for c in cells if c["fault"] == f and "detect_to_off_ms" in c]
+        per_fault.append(f"{f} {max(d):.1f}" if d else f"{f} –")
+    kills = [c for c in cells if c["fault"] == "SIGKILL"]
+    lost = [c["lost_s"] for c in kills if "lost_s" in c]
+    kill_lines = [f"- at {c['moment']}: {c['reason'].split('at the kill: ')[-1]}" for c in kills]
+    doc_p = ROOT / "docs" / "reliability.md"
+    old = doc_p.read_text(encoding="utf-8") if doc_p.exists() else ""
+    kept = [_section(old, h) for h in KEPT]
     text = "\n".join([
         "# Reliability: the fault-injection matrix",
         "",
@@ -50,13 +73,53 @@ def main() -> int:
         "",
         "Campaign: 2 Hz 0°, 2 Hz 7°, 3 Hz 7° (0.6 s dwell each, ramp 8 Hz/s, settle 0.2 s). Moments are offsets",
         "from the first `MO=1`: ramp-up 0.12 s, dwell 0.80 s, phase step 1.12 s, frequency change 1.71 s,",
-        "final ramp-down 2.75 s; *startup* = the fault is present before `run()` (Ctrl-C: 1 ms into the checks).",
+        "final ramp-down 2.75 s; *startup* = the fault is present before `run()` (Ctrl-C: 1 ms into the checks);",
+        "*shutdown* = the fault comes while the final `ST;MO=0;` line of a finished run is being received (drive 1",
+        "has executed `ST`, `MO=0` is still on the wire). A fault during shutdown cannot change the exit reason of",
+        "a finished run: there the criterion is that the motors still end off and that a fault which leaves a",
+        "trace is named in the shutdown problems (the CLI prints them under the reason).",
+        "How each fault is injected: `tests/reliability/matrix.py` (`Injector`). DAQ overrun = the simulated DAQ",
+        "raises what NI-DAQmx error -200279 maps to (`DaqOverrun`); exception in telemetry = one reply parse",
+        "(`drivers.elmo.drive._sample`) raises; exception in the recorder = its flush/finish raise from then on;",
+        "unwritable output dir = files created in the run's folder fail with EACCES (chmod does not stop root);",
+        "SIGKILL = a child `rig run` (the CLI) kills itself with SIGKILL at the moment, from a simulation step hook.",
         "Stall = 1.0 s (longer than 200 ms timeout × 3 attempts); corruption = 1 % of bytes both ways on both",
         "links. Times in ms of virtual time; *detect* = the runner enters `_shutdown`; *off* = the first `MO=0`",
         "each reachable drive received after its final `ST` (the later drive counts). Target: detect → off ≤ 50 ms.",
         "",
         f"**{n_ok} of {len(cells)} cells pass**, the other {len(cells) - n_ok} are strict xfails (pytest exit code {proc.returncode}).",
         f"Detect → off over the passing cells: max {max(det):.1f} ms, median {sorted(det)[len(det) // 2]:.1f} ms." if det else "",
+        "Max detect → off per fault (ms): " + "; ".join(per_fault) + ".",
+        f"Matrix run ({time.strftime('%Y-%m-%d')}): {wall:.0f} s wall with the cells in a pool of "
+        f"{os.environ.get('RIG_MATRIX_WORKERS', '2')} processes, {cpu:.0f} s CPU summed over the cells.",
+        "",
+        "**SIGKILL** (no handler runs, so no `ST;MO=0;`): the recording is salvageable with at most "
+        f"{max(lost):.2f} s lost before the kill (bound 0.5 s = RECORD_EVERY_S + FLUSH_INTERVAL_S), the manifest "
+        "stays `running` with the steps finished before the kill (`rig resume` continues from there). "
+        "The simulated drives die with the child; at the kill they were doing what real Whistles would go on "
+        "doing — the last `JV` jog speed, indefinitely (no host-communication watchdog is set up in this design):"
+        if lost else "",
+        "",
+        *kill_lines,
+        "",
+        "DESIGN §5 cannot be met in software for SIGKILL (or a host power cut): the motors must be stopped by the "
+        "rig's hardware E-stop, or by a drive-side watchdog (not implemented: see the report)." if kills else "",
+        "",
+        "Decisions where the sources are silent:",
+        "",
+        "- **DAQ overrun** ends the run (reason `force sensor failed: DaqOverrun: ... -200279 ...`): the lost",
+        "  samples cannot be read back, and a silent gap in the force record would bias every cycle average built",
+        "  on it; at start-up it is a failed check (nothing moves). `rig resume` continues after the last step.",
+        "- **A fault during shutdown** never interrupts it: `Runner._shutdown_safely` repeats the whole stop",
+        "  (ST;MO=0 is idempotent, closing the file too) after a Ctrl-C or an exception inside it, at most three",
+        "  times, and notes why in the shutdown problems.",
+        "- **Recoverable line faults** (1 % corrupted bytes, a 1 s stall during the start-up checks) may end in",
+        "  `finished` when the driver's retries or the loop's noise handling rode them out and counted them",
+        "  (`retries`, `noisy_ticks` in the cell figures); otherwise the run ends naming the line.",
+        "- **Unwritable output folder**: at start-up a failed check (no file, no manifest left behind); mid-run",
+        "  the open recording stays writable, so the run ends at the next manifest update with `recording failed:",
+        "  cannot write manifest ...: Permission denied` and the manifest on disk stays the last one written",
+        "  (`running`, the steps before) — the shutdown problems say the manifest could not be updated.",
         "",
         "| fault | moment | result | fault→detect | detect→off | fault→off | motors_off | recording | exit reason |",
         "|---|---|---|---:|---:|---:|---|---|---|",
@@ -64,12 +127,28 @@ def main() -> int:
         "",
         "## Known failures (runner fixes needed; the cells are strict xfails until then)",
         "",
-        *[f"- {k}" for k in known],
+        *([f"- {k}" for k in known] or ["- none"]),
         "",
+        *(["## Failing cells (this run)", "",
+           *[f"- {c['fault']} @ {c['moment']}: " + "; ".join(c["failures"])[:400].replace("\n", " ")
+             for c in cells if not c["ok"]], ""] if n_ok < len(cells) else []),
+        *[k + "\n" for k in kept if k],
     ])
-    (ROOT / "docs" / "reliability.md").write_text(text, encoding="utf-8")
+    doc_p.write_text(text, encoding="utf-8")
     print(text)
     return 0 if proc.returncode == 0 else 1
+
+
+KEPT = ("## Bad input: fuzz cases tried", "## Soak")
+
+
+def _section(doc: str, heading: str) -> str:
+    """The section of ``doc`` that starts at ``heading`` (up to the next '## '), or ''."""
+    start = doc.find(heading)
+    if start < 0:
+        return ""
+    nxt = doc.find("\n## ", start + len(heading))
+    return doc[start:] if nxt < 0 else doc[start:nxt + 1].rstrip("\n")
 
 
 if __name__ == "__main__":

@@ -4,7 +4,13 @@ Prints: corrupted bytes, the driver's retries, ticks skipped for garbled replies
 recorded), the true phase error (simulator ground truth) over the constant-speed part, and the process's
 memory at intervals (flat = no leak). Issue 8 §3 asks for one hour; the default here is 10 minutes.
 
-    python bench/soak.py [--minutes 10] [--corrupt 1e-4]
+    python bench/soak.py [--minutes 10] [--corrupt 1e-4] [--write]
+
+Telemetry accounting: every good tick buffers one /drive1/state sample, so the recording must hold exactly
+``n_ticks`` of them (``lost`` = n_ticks - recorded, must be 0); ticks skipped for garbled replies are the
+samples the errors destroyed; ticks the loop could not run on time (a retry's wait) are counted as
+``late/missing`` = duration x telemetry_hz - good - skipped. ``--write`` puts the figures into the "## Soak"
+section of docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--corrupt", type=float, default=1e-4)
+    ap.add_argument("--write", action="store_true", help="put the figures into docs/reliability.md")
     args = ap.parse_args()
     rig = load_rig(experiment_file("sim_rig.yaml"))
     rig.fsm.source = "none"  # the drives and the phase lock are what a soak of the serial path is about
@@ -58,21 +65,65 @@ def main() -> None:
 
     rt.add_step_hook(hook)
     wall0 = time.monotonic()
-    runner = Runner(session, camp, expand(camp), Path(tempfile.mkdtemp()) / "soak.mcap")
+    run_file = Path(tempfile.mkdtemp()) / "soak.mcap"
+    runner = Runner(session, camp, expand(camp), run_file)
+    cpu0 = time.process_time()
     result = runner.run()
     wall = time.monotonic() - wall0
+    cpu = time.process_time() - cpu0
     retries = sum(d.stats.retries for d in session.drives)
     corrupted = sum(link.stats.corrupted for link in session.sim.links)
     session.close()
+    timeouts = sum(d.stats.timeouts for d in session.drives)
+    from rig.recorder import read_topics
+
+    t_rec = [read_topics(run_file, [f"/drive{i}/state"])[f"/drive{i}/state"]["t_ns"] for i in (1, 2)]
+    rec_n = [len(t) for t in t_rec]
+    good, skipped = runner.n_ticks, result.noisy_ticks
+    # ticks over the recorded span at the loop's own period (the median interval: the serial line, not
+    # telemetry_hz, sets it); a gap of k periods = k - 1 ticks without a sample
+    dt = np.diff(t_rec[0]).astype(float)
+    period = float(np.median(dt)) if dt.size else 1.0
+    gaps = np.maximum(np.round(dt / period) - 1, 0)
+    expected = rec_n[0] + int(gaps.sum())
     e = np.abs(np.array(errs)) if errs else np.array([np.nan])
-    print(f"# soak, {time.strftime('%Y-%m-%d')}, {platform.node()} {platform.machine()}, "
-          f"python {platform.python_version()}")
-    print(f"{args.minutes:g} min at 3 Hz, phs 7°, {args.corrupt:g} of the bytes corrupted: {result.exit_reason}; "
-          f"{wall:.0f} s wall")
-    print(f"corrupted bytes {corrupted}; driver retries {retries}; ticks skipped for garbled replies "
-          f"{result.noisy_ticks} of {runner.n_ticks + result.noisy_ticks}")
-    print(f"true phase error after the first 5 s: max {e.max():.4f}°, rms {np.sqrt(np.mean(e**2)):.4f}°")
-    print("memory (max RSS, MB) per simulated minute: " + " ".join(f"{m:.0f}" for _, m in mem))
+    lines = [
+        f"soak, {time.strftime('%Y-%m-%d')}, {platform.node()} {platform.machine()}, python {platform.python_version()}: "
+        f"{args.minutes:g} min dwell at 3 Hz, phs 7°, {args.corrupt:g} of the bytes corrupted both ways on both "
+        f"links, latency jitter on (sim_rig.yaml): **{result.exit_reason}** after {result.duration_s:.0f} s virtual; "
+        f"{wall:.0f} s wall, {cpu:.0f} s CPU",
+        f"corrupted bytes {corrupted}; driver retries {retries} (timeouts {timeouts}); ticks skipped for garbled "
+        f"replies {skipped} of {good + skipped}",
+        f"telemetry: {good} good ticks; recorded /drive1/state {rec_n[0]}, /drive2/state {rec_n[1]} "
+        f"(good ticks not in the file: {max(0, good - rec_n[0])} / {max(0, good - rec_n[1])}; extra samples of "
+        f"ticks the PX/TM gate then rejected: {max(0, rec_n[0] - good)} / {max(0, rec_n[1] - good)}); over the "
+        f"recorded span the loop ran {expected} ticks at its period of {period * 1e-6:.2f} ms, {expected - rec_n[0]} "
+        f"have no sample ({skipped} skipped for garbled replies, the rest spent in retries and quiet-line waits); longest gap "
+        f"{int(gaps.max()) if gaps.size else 0} ticks",
+        f"true phase error after the first 5 s (simulator ground truth, 100 Hz): max {e.max():.4f}°, "
+        f"rms {np.sqrt(np.mean(e**2)):.4f}°",
+        "memory (max RSS, MB) per simulated minute: " + " ".join(f"{m:.0f}" for _, m in mem),
+    ]
+    print("\n".join("# " + ln if k == 0 else ln for k, ln in enumerate(lines)))
+    if args.write:
+        doc_p = Path(__file__).resolve().parents[1] / "docs" / "reliability.md"
+        doc = doc_p.read_text(encoding="utf-8") if doc_p.exists() else "# Reliability\n"
+        body = "\n".join([SECTION, "", f"Generated by `python bench/soak.py --minutes {args.minutes:g} --write`.",
+                          "", *[f"- {ln}" for ln in lines]])
+        doc_p.write_text(replace_section(doc, SECTION, body), encoding="utf-8")
+
+
+SECTION = "## Soak"
+
+
+def replace_section(doc: str, heading: str, body: str) -> str:
+    """``doc`` with the section that starts at ``heading`` (up to the next '## ') replaced by ``body``."""
+    start = doc.find(heading)
+    if start < 0:
+        return doc.rstrip("\n") + "\n\n" + body.rstrip("\n") + "\n"
+    nxt = doc.find("\n## ", start + len(heading))
+    end = len(doc) if nxt < 0 else nxt + 1
+    return doc[:start] + body.rstrip("\n") + "\n" + ("\n" + doc[end:] if nxt >= 0 else "")
 
 
 if __name__ == "__main__":

@@ -26,7 +26,9 @@ class ConfigError(ValueError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    # allow_inf_nan=False: a NaN phase or an infinite latency would pass every `ge`/`le` check (found by the
+    # config fuzz, tests/reliability/test_fuzz_config.py)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 # ----------------------------------------------------------------------------------------------- rig file
@@ -208,15 +210,19 @@ def _format_errors(exc: ValidationError) -> list[str]:
 def _read_yaml(path: Path | str) -> Any:
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(str(p), [f"cannot read the file ({exc.strerror or exc})"]) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(p), [f"not a UTF-8 text file (byte {exc.start}); is this the right file?"]) from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         raise ConfigError(str(p), [f"not valid YAML{where}: {getattr(exc, 'problem', exc)}"]) from None
+    except RecursionError:
+        raise ConfigError(str(p), ["not usable YAML: nested too deeply"]) from None
     if not isinstance(data, dict):
         raise ConfigError(str(p), [f"expected a mapping of settings at the top level, got {type(data).__name__}"])
     return data
@@ -275,8 +281,10 @@ def apply_gains_file(cfg: RigConfig, path: Path | str) -> None:
             for key in ("KP", "KI", "FF", "GS"):
                 merged[key].update({int(k): v for k, v in (gains.get(key) or {}).items()})
             names[name].gains = GainsConfig.model_validate(merged)
-        except (ValidationError, AttributeError, ValueError) as exc:
-            problems.append(f"drives.{name}: {exc}")
+        except ValidationError as exc:
+            problems += [f"drives.{name}.{m}" for m in _format_errors(exc)]
+        except (AttributeError, ValueError, TypeError) as exc:
+            problems.append(f"drives.{name}: {exc} (expected KP/KI/FF/GS: {{index: value}})")
     if problems:
         raise ConfigError(str(p), problems)
 

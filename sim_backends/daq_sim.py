@@ -105,6 +105,15 @@ class SimDaqSource(DaqSourceBase):
         self.setup_wrench = np.concatenate([F, np.cross(r, F)])
         self._reader = None
         self.samples_lost = 0
+        self._injected_overrun = 0
+
+    # ------------------------------------------------------------------ fault injection
+    def inject_overrun(self, lost_samples: int = 1000) -> None:
+        """Make the next read fail as NI-DAQmx does when its buffer was overwritten (error -200279,
+        ``SAMPLES_NO_LONGER_AVAILABLE``): :class:`DaqOverrun` with ``lost_samples`` per channel lost."""
+        if isinstance(lost_samples, bool) or int(lost_samples) < 1:
+            raise ValueError(f"inject_overrun: lost_samples must be an integer >= 1, got {lost_samples!r}")
+        self._injected_overrun = int(lost_samples)
 
     # ------------------------------------------------------------------ life cycle
     def _start(self) -> None:
@@ -186,6 +195,12 @@ class SimDaqSource(DaqSourceBase):
             self._pull()
 
     def _check_lost(self) -> None:
+        if self._injected_overrun:
+            lost, self._injected_overrun = self._injected_overrun, 0
+            self.samples_lost += lost
+            raise DaqOverrun(lost, "DAQ overrun reported by NI-DAQmx (error -200279: the requested samples are no "
+                             f"longer available, they were overwritten); at least {lost} samples per channel lost; "
+                             "restart the acquisition", first_lost_index=self._last_end)
         if self._pending_lost:
             lost, self._pending_lost = self._pending_lost, 0
             self.samples_lost += lost
