@@ -1,4 +1,4 @@
-"""``rig tune``: the report's PIP tuning procedure (App. 7.1), automated and bounded."""
+"""``rig tune``: the report's PIP tuning procedure (App. 7.1), automated and bounded (docs/tuning.md)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-import yaml
 from rich.table import Table
 
 from rig.cli.common import EXIT_FAILED, console, fail, print_json
@@ -21,27 +20,45 @@ def tune(
     axis: str = typer.Option("both", "--axis", help="1, 2 or both."),
     out: Path = typer.Option(Path("tuning"), "--out", help="Folder for the gains file and the step-response PNGs."),
     max_current_a: float = typer.Option(8.0, "--max-current", help="Bound on the current of every trial (A)."),
+    max_position_error: int = typer.Option(1000, "--max-position-error",
+                                           help="Bound on the tuned crank's deviation from its reference "
+                                                "(counts; also ER[3] during the trials)."),
+    factor: float = typer.Option(1.25, "--factor", help="Gain step between trials (1.01..4)."),
+    match: bool = typer.Option(True, "--match/--no-match",
+                               help="With both axes: write one gain set (per gain the smaller of the two) for "
+                                    "both cranks; different gains on the two cranks make the wing's pitch ring."),
     as_json: bool = typer.Option(False, "--json"),
 ) -> None:
     """Speed mode: raise KP[2] (KI[2] = 0) until just before overshoot, then KI[2] to 15 % overshoot; position
-    mode: raise KP[3] as far as possible without overshoot. Writes gains.yaml (use it as `gains_file:` in the
-    rig file) and one PNG per axis. Each axis is tuned alone with the other motor off; the cranks turn."""
+    mode: raise KP[3] as far as possible without overshoot. The other crank follows every trial in closed
+    position loop on the rig file's gains, so the wing neither falls nor pitches; every trial starts from the
+    same crank positions; both motors are off (ST, MO=0) after every trial. Writes gains.yaml (use it as
+    `gains_file:` in the rig file; with both axes one matched set, see --match) and one PNG per axis. The
+    cranks turn: up to ~40 deg per trial, and back. docs/tuning.md."""
     from drivers.elmo import ElmoException
     from rig.cli.run_cmds import experiment_file
     from rig.config import ConfigError, load_rig
     from rig.model import load_params
     from rig.runner.session import SessionError, open_session
-    from rig.tuning.autotune import TuneBounds, TuneError, plot_trials, tune_axis
+    from rig.tuning.autotune import TuneBounds, TuneError, plot_trials
+    from rig.tuning.rig_tune import matched, tune_rig, write_gains_file
 
     axes = {"1": [0], "2": [1], "both": [0, 1]}.get(axis)
     if axes is None:
         fail(f"--axis must be 1, 2 or both, got {axis!r}")
-    if not 0 < max_current_a <= 10:
-        fail(f"--max-current must be within (0, 10] A (the Whistle's peak), got {max_current_a}")
+    bounds = TuneBounds(max_current_a=max_current_a, max_position_error_counts=max_position_error, factor=factor)
+    try:
+        bounds.validate()
+    except ValueError as exc:
+        fail(str(exc).replace("TuneBounds.max_current_a", "--max-current")
+             .replace("TuneBounds.max_position_error_counts", "--max-position-error")
+             .replace("TuneBounds.factor", "--factor"))
     try:
         rig = load_rig(rig_file or experiment_file("sim_rig.yaml"))
     except ConfigError as exc:
         fail("\n  ".join([f"{exc.source}: invalid"] + exc.problems))
+    if max(axes) >= len(rig.drives):
+        fail(f"--axis {axis}: the rig file has {len(rig.drives)} drive(s)")
     gear = load_params(rig.model_params).motor.gear_ratio  # encoder counts per motor rev = counts_per_rev / i
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -55,32 +72,53 @@ def tune(
     try:
         for d in session.drives:
             d.motor_off()
-        for i in axes:
-            dc = rig.drives[i]
-            res = tune_axis(session.drives[i], session.clock, name=dc.name,
-                            counts_per_motor_rev=dc.counts_per_rev / gear,
-                            bounds=TuneBounds(max_current_a=max_current_a),
-                            progress=None if as_json else (lambda m: console.print(m, highlight=False)))
-            plot_trials(res, out / f"{dc.name}_steps.png")
-            results.append(res)
+        results = tune_rig(session.drives, session.clock, names=[d.name for d in rig.drives],
+                           counts_per_motor_rev=[d.counts_per_rev / gear for d in rig.drives], axes=axes,
+                           initial_gains=[d.gains.model_dump() for d in rig.drives], bounds=bounds,
+                           progress=None if as_json else (lambda m: console.print(m, highlight=False)))
     except (TuneError, ElmoException) as exc:
         fail(f"tuning stopped: {exc}", EXIT_FAILED)
     finally:
         for d in session.drives:
             d.safe_off()
         session.close()
-    gains = {"drives": {r.axis: {"KP": {2: r.KP2, 3: r.KP3}, "KI": {2: r.KI2}} for r in results}}
-    (out / "gains.yaml").write_text(yaml.safe_dump(gains, sort_keys=False))
-    summary = {"gains_file": str(out / "gains.yaml"),
+    for r in results:
+        plot_trials(r, out / f"{r.axis}_steps.png")
+    written = matched(results) if match and len(results) > 1 else results
+    gains_path = write_gains_file(written, out / "gains.yaml")
+    summary = {"gains_file": str(gains_path), "matched": written is not results,
+               "written": {r.axis: {"KP2": r.KP2, "KI2": r.KI2, "KP3": r.KP3} for r in written},
                "axes": [{"name": r.axis, "KP2": r.KP2, "KI2": r.KI2, "KP3": r.KP3, "trials": len(r.trials),
+                         "stopped": {s: _stop_reason(r, s) for s in ("KP2", "KI2", "KP3")},
                          "plot": str(out / f"{r.axis}_steps.png")} for r in results]}
     if as_json:
         print_json(summary)
         return
-    table = Table(title="tuned gains (drive units)")
-    for col in ("drive", "KP[2]", "KI[2]", "KP[3]", "trials"):
+    table = Table(title="tuned gains (drive units; App. 7.2: KP[2]=150 KI[2]=100 KP[3]=500)")
+    for col in ("drive", "KP[2]", "KI[2]", "KP[3]", "trials", "KP[2] stage ended by"):
         table.add_column(col)
-    for r in results:
-        table.add_row(r.axis, f"{r.KP2:g}", f"{r.KI2:g}", f"{r.KP3:g}", str(len(r.trials)))
+    for r, a in zip(results, summary["axes"]):
+        table.add_row(r.axis, f"{r.KP2:g}", f"{r.KI2:g}", f"{r.KP3:g}", str(len(r.trials)), a["stopped"]["KP2"])
     console.print(table)
-    console.print(f"gains file: {out / 'gains.yaml'} (set gains_file: in the rig file to use it)", highlight=False)
+    if written is not results:
+        w = written[0]
+        console.print(f"written for both cranks (--match): KP[2]={w.KP2:g} KI[2]={w.KI2:g} KP[3]={w.KP3:g}",
+                      highlight=False)
+    console.print(f"gains file: {gains_path} (set gains_file: in the rig file to use it)", highlight=False)
+
+
+def _stop_reason(r, stage: str) -> str:
+    """Why a stage ended: the note of its last trial, or its last trial's overshoot."""
+    key = {"KP2": "speed", "KI2": "speed", "KP3": "position"}[stage]
+    ts = [t for t in r.trials if t.stage == key and ((stage == "KP2") == (t.gains.get("KI2", 0) == 0)
+                                                      if key == "speed" else True)]
+    if not ts:
+        return "not run"
+    t = ts[-1]
+    if t.note:
+        return t.note
+    if t.ok and (key == "position" or t.overshoot <= 0.15):
+        return "gain cap reached"
+    if key == "speed":
+        return f"overshoot {t.overshoot * 100:.1f} %"
+    return f"overshoot {t.overshoot:.0f} counts"

@@ -1,54 +1,237 @@
-"""The automated App. 7.1 procedure on a simulated drive: bounded, ends with the motor off, and the gains it
-finds hold a 4 Hz crank speed within the report's ±0.1°."""
+"""The automated App. 7.1 procedure on the COUPLED simulated rig (both cranks, wing spring, gravity, wing up):
+bounded, every trial ends with ST then MO=0 (read from the simulator's command log), and the gains it finds are
+stable and hold a 4 Hz crank speed within the report's ±0.1°."""
+
+import math
+import re
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
-import sim_backends  # noqa: F401
-from drivers.elmo import ElmoDrive
+import sim_backends  # noqa: F401  (registers elmosim://)
+from drivers.elmo import ElmoDrive, recorder
 from drivers.elmo.recorder import parse_upload, signal_mask
-from rig.tuning.autotune import TuneBounds, tune_axis
-from sim_backends.plant import RigidPlant
+from rig.tuning.autotune import TuneBounds, TuneError, Trial, check_bounds, speed_from_px, speed_overshoot
+from rig.tuning.rig_tune import gains_document, matched, tune_rig
 from sim_backends.simrig import SimRigConfig, SimulatedRig
 
+COUNTS_PER_CRANK_REV = 36000  # the report's encoders, at the crank (36000 counts = 360 deg)
+GEAR = 18.0  # App. 1: gearbox i = 18
+REPORT = {"KP": {2: 150.0, 3: 500.0}, "KI": {2: 100.0}, "FF": {1: 10.0, 2: 1.0}}  # App. 7.2
+# coarse search (x2 per trial) keeps the test quick; the bounds are the defaults
+FAST = TuneBounds(factor=2.0)
 
-@pytest.fixture
-def rig():
-    r = SimulatedRig.in_process(SimRigConfig(n_drives=1), plant=RigidPlant(n_axes=1, damping_nms_rad=0.04))
-    yield r
-    r.close()
+
+def _motor_sessions(log):
+    """Split a drive's command log into motor-on episodes: the commands from each MO=1 to the next MO=1."""
+    cmds = [raw.upper().replace(" ", "") for _, raw, _ in log]
+    starts = [i for i, c in enumerate(cmds) if c == "MO=1"]
+    return cmds, [cmds[a:b] for a, b in zip(starts, starts[1:] + [len(cmds)])]
 
 
-def test_tuning_is_bounded_and_the_gains_track_4_hz(rig, tmp_path):
-    d = ElmoDrive(rig.ports[0])
-    bounds = TuneBounds(max_current_a=6.0, factor=1.5)  # coarser steps than the default: a quicker test
-    res = tune_axis(d, rig.clock, name="drive1", counts_per_motor_rev=2000, bounds=bounds)
-    assert not rig.runtime.drives[0].motor_on  # every trial ends with the motor off
-    speed_trials = [t for t in res.trials if t.stage == "speed"]
-    assert all(t.peak_current_a <= bounds.max_current_a for t in speed_trials if t.ok)
-    ki_trials = [t for t in speed_trials if t.gains["KI2"] > 0]
-    assert ki_trials  # the KI stage ran (it ends at 15 % overshoot or, as here, at the current bound)
-    kp_trials = [t for t in speed_trials if t.gains["KI2"] == 0]
-    for stage in (kp_trials, ki_trials):  # only the last trial of a stage may break a bound: it ends the stage
-        assert all(t.ok for t in stage[:-1])
-    assert 0 < res.KP2 <= bounds.kp2_max and 0 < res.KI2 <= bounds.ki2_max and 0 < res.KP3 <= bounds.kp3_max
-    # the tuned gains hold a 4 Hz (144000 counts/s) jog within ±0.1° (10 counts) after the transient
-    d.set_unit_mode(5)
-    d.set_gains(kp={2: res.KP2, 3: res.KP3}, ki={2: res.KI2}, ff={1: 10.0, 2: 1.0})
-    d.set_profile(accel_counts_s2=1e7, decel_counts_s2=1e7, smoothing_ms=50)
-    d.motor_on()
-    d.jog(144000)
-    rig.clock.sleep(0.5)  # the start transient
-    # the drive's own position error PE = reference - PX, sampled by the drive's recorder at 4 kHz
-    from drivers.elmo import recorder
+def _ends_st_then_mo0(episode) -> bool:
+    """ST comes after the motion of the episode and MO=0 after that ST."""
+    try:
+        i_st = max(i for i, c in enumerate(episode) if c == "ST")
+    except ValueError:
+        return False
+    return "MO=0" in episode[i_st + 1:]
 
-    recorder.configure(d, ["PE"], gap=1, length=3600)
-    recorder.arm(d, "now")
-    rig.clock.sleep(0.95)
-    e = recorder.upload(d, "PE").values
-    d.safe_off()
-    assert len(e) == 3600
-    assert np.abs(e).max() <= 10.0
+
+@pytest.fixture(scope="module")
+def tuned():
+    rig = SimulatedRig.in_process(SimRigConfig(plant="coupled"))  # wing up: open-loop unstable
+    drives = [ElmoDrive(u) for u in rig.urls]
+    cpm = COUNTS_PER_CRANK_REV / GEAR
+    results = tune_rig(drives, rig.clock, names=["drive1", "drive2"], counts_per_motor_rev=[cpm, cpm], axes=[0, 1],
+                       initial_gains=[REPORT, REPORT], bounds=FAST)
+    logs = [list(d.log) for d in rig.runtime.drives]
+    yield rig, drives, results, logs
+    rig.close()
+
+
+def test_every_trial_ends_with_st_then_motor_off(tuned):
+    rig, _, results, logs = tuned
+    n_trials = sum(len(r.trials) for r in results)
+    for k, log in enumerate(logs):
+        cmds, episodes = _motor_sessions(log)
+        # each drive is switched on twice per trial (homing, then the step) as the tuned crank or the companion
+        assert len(episodes) == 2 * n_trials, (k, len(episodes), n_trials)
+        assert all(_ends_st_then_mo0(e) for e in episodes)
+        assert cmds[-1] != "MO=1" and not rig.runtime.drives[k].motor_on
+
+
+def test_trials_stay_within_the_bounds(tuned):
+    _, _, results, _ = tuned
+    step = 250.0 / 60.0 * COUNTS_PER_CRANK_REV / GEAR  # 250 rpm at the motor, in crank counts/s: 8333
+    for r in results:
+        for stage in ("speed", "position"):
+            ts = [t for t in r.trials if t.stage == stage]
+            assert ts
+            # only a stage's last trial may break a bound (it ends the stage); every trial that counted kept all
+            assert all(t.ok for t in ts[:-1] if not (stage == "speed" and t is _last_kp2(r)))
+            for t in ts:
+                if t.ok:
+                    assert t.peak_current_a <= FAST.max_current_a
+                    assert t.max_position_error_counts <= FAST.max_position_error_counts
+                    if stage == "speed":
+                        assert t.peak_speed_counts_s <= FAST.max_speed_factor * step
+                        assert t.reference == pytest.approx(step)
+        assert 0 < r.KP2 <= FAST.kp2_max and 0 < r.KI2 <= FAST.ki2_max and 0 < r.KP3 <= FAST.kp3_max
+        # the KI stage started from the KP[2] the first stage kept
+        assert all(t.gains["KP2"] == r.KP2 for t in r.trials if t.stage == "speed" and t.gains["KI2"] > 0)
+
+
+def _last_kp2(r):
+    kp = [t for t in r.trials if t.stage == "speed" and t.gains["KI2"] == 0]
+    return kp[-1]
+
+
+def test_tuned_gains_hold_4_hz_within_0p1_deg_and_are_stable(tuned):
+    rig, drives, per_axis, _ = tuned
+    results = matched(per_axis)  # what `rig tune` writes for both cranks
+    assert all(r.KP2 == min(a.KP2 for a in per_axis) and r.KI2 == min(a.KI2 for a in per_axis)
+               and r.KP3 == min(a.KP3 for a in per_axis) for r in results)
+    jog = int(round(4.0 * COUNTS_PER_CRANK_REV))  # 4 Hz crank = 144000 counts/s
+    tol_counts = 0.1 / 360.0 * COUNTS_PER_CRANK_REV  # ±0.1 deg = 10 counts
+    for d, r in zip(drives, results):
+        d.set_unit_mode(5)
+        d.set_gains(kp={2: r.KP2, 3: r.KP3}, ki={2: r.KI2}, ff=REPORT["FF"])
+        d.set_profile(accel_counts_s2=1e7, decel_counts_s2=1e7, smoothing_ms=50)  # the report's program
+        d.set_limits(max_position_error_counts=4000)
+    try:
+        for d in drives:
+            d.motor_on()
+        for d in drives:
+            d.jog(jog)
+        rig.clock.sleep(2.0)  # the start transient (the wing's lightly damped pitch mode rings down)
+        for d in drives:
+            recorder.configure(d, ["PE"], gap=1, length=8000)  # 2 s at 4 kHz: the drive's own servo error
+            recorder.arm(d, "now")
+        rig.clock.sleep(2.05)
+        pe = [recorder.upload(d, "PE").values.astype(float) for d in drives]
+        w = [rig.plant.crank_velocity_rad_s(k) for k in (0, 1)]
+    finally:
+        for d in drives:
+            d.safe_off()
+    for k in (0, 1):
+        assert len(pe[k]) == 8000
+        assert np.abs(pe[k]).max() <= tol_counts, (k, np.abs(pe[k]).max())
+        # stable: the error does not grow from the first half second to the last, and the crank turns at 4 Hz
+        first, last = np.abs(pe[k][:2000]).max(), np.abs(pe[k][-2000:]).max()
+        assert last <= first + 1.0, (k, first, last)
+        assert w[k] == pytest.approx(2 * math.pi * 4.0, rel=0.02)
+
+
+def test_motors_are_off_when_the_procedure_raises():
+    rig = SimulatedRig.in_process(SimRigConfig(plant="coupled"))
+    try:
+        drives = [ElmoDrive(u) for u in rig.urls]
+        calls = []
+
+        def progress(msg):
+            calls.append(msg)
+            if len(calls) == 2:
+                raise KeyboardInterrupt  # the operator's Ctrl-C between trials
+
+        with pytest.raises(KeyboardInterrupt):
+            tune_rig(drives, rig.clock, names=["a", "b"], counts_per_motor_rev=[2000, 2000], axes=[0],
+                     initial_gains=[REPORT, REPORT], bounds=FAST, progress=progress)
+        for drv in rig.runtime.drives:
+            assert not drv.motor_on
+            cmds = [raw.upper() for _, raw, _ in drv.log]
+            assert cmds[-1].startswith("ER[") or cmds[-1] == "MO=0"  # the saved ER[2]/ER[3] are restored last
+            last_on = max(i for i, c in enumerate(cmds) if c == "MO=1")
+            assert _ends_st_then_mo0(cmds[last_on:])
+        # ER[3] restored to what it was before tuning
+        assert drives[0].query_int("ER", 3) == 400_000
+    finally:
+        rig.close()
+
+
+def test_gains_document_is_what_the_rig_file_reads(tuned, tmp_path):
+    import yaml
+
+    from rig.config import apply_gains_file, load_rig
+    from rig.cli.run_cmds import experiment_file
+
+    _, _, results, _ = tuned
+    p = tmp_path / "gains.yaml"
+    p.write_text(yaml.safe_dump(gains_document(results)))
+    cfg = load_rig(experiment_file("sim_rig.yaml"))
+    apply_gains_file(cfg, p)
+    for dc, r in zip(cfg.drives, results):
+        assert dc.gains.KP[2] == r.KP2 and dc.gains.KP[3] == r.KP3 and dc.gains.KI[2] == r.KI2
+        assert dc.gains.FF == {1: 10.0, 2: 1.0}  # untouched
+
+
+# ------------------------------------------------------------------------------------------- pure functions
+@settings(max_examples=30, deadline=None)
+@given(v=st.floats(100, 50000), m=st.integers(1, 8), n=st.integers(40, 200))
+def test_speed_from_px_of_a_ramp_is_its_slope(v, m, n):
+    T = 1 / 4000
+    exact = v * np.arange(n) * T
+    t, s = speed_from_px(exact, T, m)
+    assert len(s) == n - 2 * m and t[0] == pytest.approx(m * T)
+    assert np.allclose(s, v, rtol=1e-9)  # a least-squares slope of a straight line is its slope
+    # floor-quantised encoder: errors e_k in (-1, 0] move the slope by sum(k e_k) / (T sum k^2), at most
+    # sum|k| / (T sum k^2) = 3 / ((2m + 1) T) (hand-summed: sum|k| = m(m+1), sum k^2 = m(m+1)(2m+1)/3)
+    _, sq = speed_from_px(np.floor(exact), T, m)
+    assert np.all(np.abs(sq - v) <= 3.0 / ((2 * m + 1) * T) + 1e-6)
+
+
+@pytest.mark.parametrize("zeta", [0.4, 0.6, 0.8])
+def test_speed_overshoot_of_a_second_order_step_with_a_drifting_load(zeta):
+    # y = V (1 - e^{-z w t} (cos wd t + z/sqrt(1-z^2) sin wd t)) + drift: overshoot exp(-pi z / sqrt(1-z^2))
+    w, V = 300.0, 8000.0
+    t = np.arange(0, 0.15, 0.00025)
+    wd = w * math.sqrt(1 - zeta ** 2)
+    y = V * (1 - np.exp(-zeta * w * t) * (np.cos(wd * t) + zeta / math.sqrt(1 - zeta ** 2) * np.sin(wd * t)))
+    y = y - 2000.0 * t  # the load's slow drift (gravity as the crank turns)
+    expected = math.exp(-math.pi * zeta / math.sqrt(1 - zeta ** 2))
+    assert speed_overshoot(t, y) == pytest.approx(expected, abs=0.01)
+    # a ripple present all along (quantisation, current jitter) is the noise floor the settled half shows:
+    # it is not counted as overshoot (without the floor it would add up to 5 %)
+    ripple = 0.05 * V * np.sin(2 * math.pi * 1000.0 * t)
+    assert speed_overshoot(t, y + ripple) == pytest.approx(expected, abs=0.02)
+
+
+def test_first_order_step_has_no_overshoot_despite_the_drift():
+    t = np.arange(0, 0.15, 0.00025)
+    y = 8000.0 * (1 - np.exp(-t / 0.005)) + 3000.0 * t
+    assert speed_overshoot(t, y) == pytest.approx(0.0, abs=0.003)
+
+
+def test_check_bounds_names_what_broke():
+    b = TuneBounds(max_current_a=3.0, max_position_error_counts=100)
+    t = Trial("speed", {}, 0.0, 3.5, np.array([]), np.array([]), peak_speed_counts_s=10.0,
+              max_position_error_counts=150.0)
+    assert not check_bounds(t, b, max_speed_counts_s=5.0)
+    assert "current 3.50 A above the bound 3.0 A" in t.note and "speed 10" in t.note and "position error 150" in t.note
+    ok = Trial("speed", {}, 0.0, 2.9, np.array([]), np.array([]), peak_speed_counts_s=4.0,
+               max_position_error_counts=99.0)
+    assert check_bounds(ok, b, max_speed_counts_s=5.0) and ok.note == ""
+
+
+@pytest.mark.parametrize("field,value,allowed", [("factor", 1.0, "1.01..4"), ("max_current_a", 12.0, "(0, 10]"),
+                                                 ("max_position_error_counts", 0, "1..400000")])
+def test_bounds_validation_names_the_field_and_range(field, value, allowed):
+    with pytest.raises(ValueError, match=rf"TuneBounds\.{field} = .* allowed {re.escape(allowed)}"):
+        TuneBounds(**{field: value}).validate()
+
+
+def test_a_stage_that_cannot_start_raises_a_precise_error():
+    rig = SimulatedRig.in_process(SimRigConfig(plant="coupled"))
+    try:
+        drives = [ElmoDrive(u) for u in rig.urls]
+        b = TuneBounds(max_current_a=0.2, factor=2.0)  # below the 0.38 A the first step needs
+        with pytest.raises(TuneError, match=r"drive1: even KP\[2\]=20.0 .*current 0.38 A above the bound 0.2 A"):
+            tune_rig(drives, rig.clock, names=["drive1", "drive2"], counts_per_motor_rev=[2000, 2000], axes=[0],
+                     initial_gains=[REPORT, REPORT], bounds=b)
+        assert not any(d.motor_on for d in rig.runtime.drives)
+    finally:
+        rig.close()
 
 
 def test_recorder_upload_parse_and_errors():
