@@ -63,7 +63,8 @@ def run(seconds: float, rate_hz: float, block_s: float, drive_hz: float, out: Pa
                 for d in (1, 2):
                     rec.write_sample(
                         f"/drive{d}/state", t, t_host_ns=t, tm_us=t // 1000, px_counts=j * 48, vx_counts_s=144000.0,
-                        iq_a=0.4, t_write_ns=t - 200_000, t_done_ns=t + 300_000,
+                        iq_a=0.4, t_write_ns=t - 200_000, t_done_ns=t + 300_000, t_px_ns=t - 600_000,
+                        t_iq_ns=t + 1_000_000,
                     )
                 rec.write_sample("/phase", t, target_deg=7.0, measured_deg=7.01, error_deg=0.01, trim_counts_s=-3.0)
                 j += 1

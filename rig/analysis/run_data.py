@@ -17,8 +17,11 @@ Public API::
     sd = run.step_data(step, rest_phi, t_ns=None)               # StepData: the analysis span of one step
 
 Crank angles (DESIGN/model): ``phi_k = rest_phi + direction_k · px_k · 2π / counts_per_rev_k`` (the runner
-sets PX = 0 at rest before the run). The drive telemetry's sample time is ``t_host_ns`` (the TM-mapped host
-time of the PX sample), not the message time (the loop tick).
+sets PX = 0 at rest before the run). The drive telemetry's time is ``t_host_ns`` (the TM-mapped host time of the
+drive's ``TM;`` query), not the message time (the loop tick); PX was sampled earlier (``t_px_ns``: the drive's
+latest loop sample before its ``PX;`` query, 3 bytes before ``TM;``) and IQ later (``t_iq_ns``, 6 bytes after):
+``run.drive(k)`` carries both (equal to ``t_ns`` in files that lack them), crank angles use ``t_px_ns`` and
+currents ``t_iq_ns`` — at 57600 baud the two are ~1.6 ms apart, 2.3° of crank angle at 4 Hz.
 
 Velocities and accelerations (zero-phase): per drive, the angle is resampled onto a uniform grid at the
 telemetry rate (linear interpolation of the irregular samples), its straight-line trend (constant speed) is
@@ -172,7 +175,13 @@ class RunData:
             raw = self.topics[DRIVE_TOPICS[k - 1]]
             t = np.asarray(raw.get("t_host_ns", raw["t_ns"]), dtype=np.int64)
             cols = {n: np.asarray(raw[n], dtype=np.float64) for n in ("px_counts", "vx_counts_s", "iq_a") if n in raw}
+            for n in ("t_px_ns", "t_iq_ns"):  # when the drive sampled PX / read IQ (recordings since 2026-12)
+                if n in raw:
+                    cols[n] = np.asarray(raw[n], dtype=np.int64)
             t, cols = _sorted_unique(t, cols)
+            for n in ("t_px_ns", "t_iq_ns"):
+                if n not in cols or t.size == 0 or not np.all(cols[n] > 0):
+                    cols[n] = t  # not recorded (older files, the identification run): the TM-mapped time
             self._drive_cache[k] = {"t_ns": t, **cols}
         return self._drive_cache[k]
 
@@ -280,9 +289,10 @@ class RunData:
 
     # ---------------------------------------------------------------- motion
     def crank_angles(self, rest_phi: float, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(t_ns, phi_k rad) of drive ``k`` (1 or 2): ``rest_phi + direction·px·2π/cpr``."""
+        """(t_ns, phi_k rad) of drive ``k`` (1 or 2): ``rest_phi + direction·px·2π/cpr``, at the host time of
+        the drive's loop sample that PX reports (``t_px_ns``)."""
         d = self.drive(k)
-        return d["t_ns"], rest_phi + self.dirs[k - 1] * d["px_counts"] * (TWO_PI / self.cpr[k - 1])
+        return d["t_px_ns"], rest_phi + self.dirs[k - 1] * d["px_counts"] * (TWO_PI / self.cpr[k - 1])
 
     def crank_motion(self, rest_phi: float, t0_ns: int, t1_ns: int, cutoff_hz: float,
                      margin_s: float = 1.0) -> CrankMotion:
@@ -351,7 +361,7 @@ class RunData:
         for k in (1, 2):
             d = self.drive(k)
             ref = d["t_ns"][0]
-            cur[:, k - 1] = np.interp((t - ref).astype(np.float64), (d["t_ns"] - ref).astype(np.float64), d["iq_a"])
+            cur[:, k - 1] = np.interp((t - ref).astype(np.float64), (d["t_iq_ns"] - ref).astype(np.float64), d["iq_a"])
             s = (d["t_ns"] >= step.t0_ns) & (d["t_ns"] <= step.t1_ns)
             tel.append({key: v[s] for key, v in d.items()})
         ph = None

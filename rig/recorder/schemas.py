@@ -26,6 +26,8 @@ DRIVE_STATE = ProtoLayout(
         ("iq_a", "double"),  # active (torque) current, A
         ("t_write_ns", "sfixed64"),  # host time the query line was written
         ("t_done_ns", "sfixed64"),  # host time the last reply byte arrived
+        ("t_px_ns", "sfixed64"),  # host time of the drive's loop sample that PX reports (0 = not known)
+        ("t_iq_ns", "sfixed64"),  # host time the drive read IQ (its "IQ;" arrived; 0 = not known)
     ],
 )
 PHASE = ProtoLayout(

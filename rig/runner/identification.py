@@ -250,7 +250,7 @@ def run_identification(session, spec: IdentificationSpec, run_file: str | Path, 
                 t_host = (r.t_write_ns + r.t_done_ns) // 2
                 rec.write_sample(f"/drive{i + 1}/state", t_host, t_host_ns=t_host, tm_us=int(r["TM"]),
                                  px_counts=px, vx_counts_s=0.0, iq_a=iq, t_write_ns=r.t_write_ns,
-                                 t_done_ns=r.t_done_ns)
+                                 t_done_ns=r.t_done_ns, t_px_ns=0, t_iq_ns=0)
                 i_max = max(i_max, abs(iq))
                 dev = abs(px - px0[i])
                 dev_max_deg = max(dev_max_deg, dev / max_dev_counts[i] * spec.limits.max_deflection_deg)

@@ -349,6 +349,9 @@ class Runner:
         reason = "finished"
         fault = False
         t_run0 = clock.now_ns()
+        guard = getattr(self.s, "guard", None)  # hardware: the process that stops the drives if this one dies
+        if guard is not None:
+            guard.set_log(self.run_file.parent / "guard.log")
         try:
             self.fsm = self._make_fsm()
             warnings = self.startup_checks()
@@ -381,6 +384,10 @@ class Runner:
                     self.run_file.unlink(missing_ok=True)
                 raise StartupError(f"refusing to start: cannot record the run: {exc}") from None
             self._event(rec, "run_start", f"campaign {self.camp.name}: {len(self.steps)} steps")
+            if guard is not None:
+                self._event(rec, "guard_armed", f"guard process {guard.pid} armed: it stops both drives "
+                            "(ST;MO=0) if this process dies without a normal shutdown",
+                            data={"pid": guard.pid, "log": str(self.run_file.parent / "guard.log")})
             rec.write_json("/campaign", clock.now_ns(), {
                 "name": self.camp.name, "state": "resumed" if self.resumed_from is not None else "started",
                 "n_steps": len(self.steps), "steps_done": 0})
@@ -409,6 +416,13 @@ class Runner:
                     manifest.abort(reason)
             except Exception as exc:  # noqa: BLE001
                 problems.append(f"manifest update failed: {exc}")
+        if guard is not None:  # the drives are stopped (or reported not to be): the guard may go
+            try:
+                problem = guard.disarm()
+            except Exception as exc:  # noqa: BLE001
+                problem = f"guard disarm failed: {exc}"
+            if problem:
+                problems.append(problem)
         self.ui.stop()
         duration = (clock.now_ns() - t_run0) * 1e-9
         return RunResult(
@@ -466,7 +480,8 @@ class Runner:
             self._record_step(rec, step, "start")
             t_dwell0 = clock.now_ns() if state == "dwell" else None
             t_settle_end = None
-            errs: list[float] = []
+            # running statistics of the checked phase error (an hour-long dwell must not grow a list)
+            err_n, err_max, err_sq = 0, 0.0, 0.0
             t_step0 = clock.now_ns()
             while True:
                 now = clock.now_ns()
@@ -533,8 +548,11 @@ class Runner:
                     readings.append(DriveReading(name, px, vx, iq,
                                                  int(r["MF"]) if status_tick else None,
                                                  int(r["MO"]) if status_tick else None))
+                    # IQ was read when "IQ;" (6 bytes after "TM;") reached the drive
+                    t_iq = t_host + 6 * self.byte_ns[i]
                     self._buffer(f"/drive{i + 1}/state", now, t_host_ns=int(t_host), tm_us=tm, px_counts=px,
-                                 vx_counts_s=vx, iq_a=iq, t_write_ns=r.t_write_ns, t_done_ns=r.t_done_ns)
+                                 vx_counts_s=vx, iq_a=iq, t_write_ns=r.t_write_ns, t_done_ns=r.t_done_ns,
+                                 t_px_ns=int(t_px), t_iq_ns=int(t_iq))
                 if not garbled:
                     garbled = not self._px_consistent(samples)
                 raw = None if garbled else measured_phase_deg(samples[0], samples[1], self.cpr[0])
@@ -566,7 +584,9 @@ class Runner:
                 self._buffer("/phase/raw", now, measured_deg=raw)
                 checked = state == "dwell" and traj.done(now - PHASE_SETTLE_NS)
                 if checked:
-                    errs.append(err)
+                    err_n += 1
+                    err_max = max(err_max, abs(err))
+                    err_sq += err * err
                 self._confirm_status(readings)
                 self._check_interlocks(now, readings, err, checked and camp.phase_strategy == "lock")
                 self._poll_fsm(rec)
@@ -583,9 +603,9 @@ class Runner:
                 if clock.now_ns() < next_t:
                     clock.sleep_until_ns(next_t)
             # step finished
-            e = np.abs(np.asarray(errs)) if errs else np.array([math.nan])
+            e_max, e_rms = (err_max, math.sqrt(err_sq / err_n)) if err_n else (math.nan, math.nan)
             summ = StepSummary(step.index, step.f_hz, step.phs_deg, step.u_inf_m_s, step.pitch_deg,
-                               t_step0, clock.now_ns(), float(np.max(e)), float(np.sqrt(np.mean(e**2))), len(errs))
+                               t_step0, clock.now_ns(), e_max, e_rms, err_n)
             summaries.append(summ)
             self._flush_buffers(rec)
             self._record_step(rec, step, "end", duration_s=(summ.t_end_ns - summ.t_start_ns) * 1e-9)

@@ -78,7 +78,7 @@ def write_run(path: Path, steps, aero=None, noise=0.0, fs_hz=2000.0, tel_hz=250.
             px = np.round((phi_t[:, k] - model.rest_phi) * cpr / (2 * np.pi))
             rec.write_samples(f"/drive{k + 1}/state", tt, {
                 "t_host_ns": tt, "tm_us": (tt // 1000), "px_counts": px, "vx_counts_s": dphi_t[:, k] * cpr / (2 * np.pi),
-                "iq_a": cur[:, k], "t_write_ns": tt, "t_done_ns": tt})
+                "iq_a": cur[:, k], "t_write_ns": tt, "t_done_ns": tt, "t_px_ns": tt, "t_iq_ns": tt})
         err = 0.01 * rng.standard_normal(t_tel.size)
         rec.write_samples("/phase", tt, {"target_deg": np.degrees(p_t), "measured_deg": np.degrees(p_t) - err,
                                          "error_deg": err, "trim_counts_s": np.zeros(t_tel.size)})

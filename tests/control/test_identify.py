@@ -104,7 +104,7 @@ def _write_run(path, t, u, y):
             n = t.size
             rec.write_samples(name, tk, {"t_host_ns": tk, "tm_us": tk // 1000, "px_counts": px,
                                          "vx_counts_s": np.zeros(n), "iq_a": u[:, k],
-                                         "t_write_ns": tk, "t_done_ns": tk})
+                                         "t_write_ns": tk, "t_done_ns": tk, "t_px_ns": tk, "t_iq_ns": tk})
 
 
 def test_cli_identify_on_mcap(tmp_path, linear_data, truth):

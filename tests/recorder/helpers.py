@@ -35,6 +35,7 @@ def make_recording(path: Path, n_fsm: int = 3000, n_drive: int = 60, seed: int =
             rec.write_sample(
                 "/drive1/state", int(t_drv[i]), t_host_ns=int(t_drv[i]), tm_us=i * 3333, px_counts=int(px[i]),
                 vx_counts_s=144000.0 + i, iq_a=float(iq[i]), t_write_ns=int(t_drv[i]) - 5, t_done_ns=int(t_drv[i]) + 5,
+                t_px_ns=int(t_drv[i]) - 3, t_iq_ns=int(t_drv[i]) + 1,
             )
         rec.write_samples(
             "/phase", t_drv, {"target_deg": np.full(n_drive, 7.0), "measured_deg": 7.0 + iq * 0.01,

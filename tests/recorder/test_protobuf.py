@@ -53,7 +53,7 @@ i64 = st.integers(-(2**63), 2**63 - 1)
 
 
 @settings(max_examples=60, deadline=None)
-@given(rows=st.lists(st.tuples(i64, i64, i64, finite, finite, i64, i64), min_size=1, max_size=20))
+@given(rows=st.lists(st.tuples(i64, i64, i64, finite, finite, i64, i64, i64, i64), min_size=1, max_size=20))
 def test_numpy_encoder_equals_google_protobuf(rows):
     cols = {name: np.array([r[i] for r in rows], dtype=DRIVE_STATE.fields[i].np_dtype) for i, name in enumerate(DRIVE_STATE.field_names)}
     block = DRIVE_STATE.encode("/drive1/state", len(rows), cols).tobytes()

@@ -215,4 +215,4 @@ def test_threads_write_concurrently_without_losing_or_mixing(tmp_path):
 def test_layout_sizes_are_what_foxglove_expects():
     # one sample per message: 6 float32 fields with 1-byte tags = 30 bytes
     assert FSM_VOLTS.payload_size == 6 * (1 + 4)
-    assert DRIVE_STATE.payload_size == 5 * 9 + 2 * 9
+    assert DRIVE_STATE.payload_size == 9 * (1 + 8)  # 9 fields of 8 bytes, 1-byte tags

@@ -155,7 +155,7 @@ def runs_from_recording(run, model, *, use_wrench: bool = True, use_servo: bool 
         for k in (1, 2):
             t, a = run.crank_angles(model.rest_phi, k)
             phi[:, k - 1] = _interp(grid, t, a)
-            cur[:, k - 1] = _interp(grid, run.drive(k)["t_ns"], run.drive(k)["iq_a"])
+            cur[:, k - 1] = _interp(grid, run.drive(k)["t_iq_ns"], run.drive(k)["iq_a"])
         wr = _wrench_on(run, grid, fs) if use_wrench else None
         t_s = (grid - grid[0]).astype(np.float64) * 1e-9
         servo, ref = _servo_on(run, st, grid) if gains is not None else (None, None)
@@ -173,6 +173,7 @@ def _servo_on(run, st, grid: np.ndarray) -> tuple[np.ndarray | None, np.ndarray 
     r = np.empty((grid.size, 2))
     for k in (1, 2):
         d = run.drive(k)
+        # on the TM-mapped query time, the time base the servo model was validated on (docs/residual_tracing.md)
         sel = (d["t_ns"] >= grid[0] - int(2e8)) & (d["t_ns"] <= grid[-1] + int(2e8))
         t = d["t_ns"][sel]
         pr = reference_counts(run, st, k, t)
