@@ -10,10 +10,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal, Optional
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from drivers.units import DEFAULT_COUNTS_PER_REV
+from drivers.yaml_file import YamlFileError, read_yaml
 
 
 class ConfigError(ValueError):
@@ -210,19 +210,9 @@ def _format_errors(exc: ValidationError) -> list[str]:
 def _read_yaml(path: Path | str) -> Any:
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(str(p), [f"cannot read the file ({exc.strerror or exc})"]) from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(str(p), [f"not a UTF-8 text file (byte {exc.start}); is this the right file?"]) from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(str(p), [f"not valid YAML{where}: {getattr(exc, 'problem', exc)}"]) from None
-    except RecursionError:
-        raise ConfigError(str(p), ["not usable YAML: nested too deeply"]) from None
+        data = read_yaml(p)
+    except YamlFileError as exc:
+        raise ConfigError(exc.path, [exc.problem]) from None
     if not isinstance(data, dict):
         raise ConfigError(str(p), [f"expected a mapping of settings at the top level, got {type(data).__name__}"])
     return data

@@ -29,6 +29,7 @@ import numpy as np
 import yaml
 
 from drivers.fsm.transforms import matrix_B
+from drivers.yaml_file import YamlFileError, read_yaml
 
 FORMAT_NAME = "robird-fsm-calibration"
 FORMAT_VERSION = 1
@@ -205,15 +206,9 @@ def load_calibration(path: str | Path | None = None) -> Calibration:
         return default_calibration()
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise CalibrationError(f"cannot read calibration file {str(p)!r}: {exc.strerror or exc}") from None
-    try:
-        data = yaml.safe_load(text)  # JSON is valid YAML
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise CalibrationError(f"calibration file {str(p)!r} is not valid YAML{where}") from None
+        data = read_yaml(p)  # JSON is valid YAML
+    except YamlFileError as exc:
+        raise CalibrationError(f"calibration file {exc.path!r}: {exc.problem}") from None
     return calibration_from_dict(data, source=str(p))
 
 

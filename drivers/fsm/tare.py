@@ -19,6 +19,7 @@ import yaml
 
 from drivers.fsm.daq import DaqBlock, DaqEndOfData
 from drivers.fsm.transforms import AXES
+from drivers.yaml_file import YamlFileError, read_yaml
 
 TARE_FORMAT = "robird-fsm-tare"
 TARE_VERSION = 1
@@ -122,13 +123,9 @@ def save_tare(tare: Tare, path: str | Path) -> None:
 def load_tare(path: str | Path) -> Tare:
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise TareError(f"cannot read tare file {str(p)!r}: {exc.strerror or exc}") from None
-    try:
-        d = yaml.safe_load(text)
-    except yaml.YAMLError:
-        raise TareError(f"tare file {str(p)!r} is not valid YAML/JSON") from None
+        d = read_yaml(p)  # JSON is valid YAML
+    except YamlFileError as exc:
+        raise TareError(f"tare file {exc.path!r}: {exc.problem}") from None
     return tare_from_dict(d, source=str(p))
 
 

@@ -18,6 +18,8 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from drivers.yaml_file import YamlFileError, read_yaml
+
 DEFAULT_PARAMS_FILE = "params_default.yaml"
 
 
@@ -226,13 +228,9 @@ def load_params(path: str | Path | None = None) -> ModelParams:
         return default_params()
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ModelParamsError(f"model parameters: cannot read {p}: {exc.strerror}; give an existing YAML file") from None
-    try:
-        data = yaml.safe_load(text) or {}
-    except yaml.YAMLError as exc:
-        raise ModelParamsError(f"model parameters: {p} is not valid YAML: {exc}") from None
+        data = read_yaml(p) or {}
+    except YamlFileError as exc:
+        raise ModelParamsError(f"model parameters: {exc.path}: {exc.problem}; give a readable YAML file") from None
     if isinstance(data, dict) and "model" in data and isinstance(data["model"], dict):
         data = data["model"]
     if not isinstance(data, dict):

@@ -222,9 +222,9 @@ def test_validation_names_the_field(mutate, needle):
 
 
 def test_unreadable_and_invalid_files(tmp_path):
-    with pytest.raises(CalibrationError, match="cannot read calibration file"):
+    with pytest.raises(CalibrationError, match=r"calibration file '.*missing\.yaml': cannot read the file \(No such file"):
         load_calibration(tmp_path / "missing.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("S: [1, 2\n  a_m: :")
-    with pytest.raises(CalibrationError, match="not valid YAML"):
+    with pytest.raises(CalibrationError, match=r"calibration file '.*bad\.yaml': not valid YAML at line 2, column"):
         load_calibration(bad)

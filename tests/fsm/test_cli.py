@@ -71,7 +71,8 @@ def test_convert_over_range_warning():
     [
         (["1", "2", "3"], "expected 6 voltages (V1..V6), got 3"),
         (["1", "2", "3", "4", "5", "abc"], "voltage 6 is 'abc', not a number"),
-        (["1", "2", "3", "4", "5", "6", "--calibration", "/nonexistent/cal.yaml"], "cannot read calibration file"),
+        (["1", "2", "3", "4", "5", "6", "--calibration", "/nonexistent/cal.yaml"],
+         "calibration file '/nonexistent/cal.yaml': cannot read the file"),
         (["1", "2", "3", "4", "5", "6", "--frobnicate"], "unknown option '--frobnicate'"),
     ],
 )
