@@ -36,8 +36,7 @@ class OeModel:
         return _regress(self.a, u, self.b.shape[0])[0] @ self._theta_stack()
 
     def _theta_stack(self) -> np.ndarray:
-        l, m, n1 = self.b.shape
-        n = n1 - 1
+        l = self.b.shape[0]
         cols = []
         for i in range(l):
             cols.append(np.concatenate([self.b[i, :, 1:].reshape(-1), self.theta_free[i], [self.offset[i]]]))

@@ -19,10 +19,8 @@ the recording (``<run>.model_params.yaml``) and named in the metadata. On hardwa
 from __future__ import annotations
 
 import math
-import platform
 import signal
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional
@@ -175,7 +173,7 @@ def run_identification(session, spec: IdentificationSpec, run_file: str | Path, 
     problem: the reason is in the result and the motors end off."""
     from rig.model import load_params
     from rig.recorder import ProtoLayout, RunRecorder
-    from rig.runner.runner import git_commit, package_versions
+    from rig.runner.runner import provenance
 
     clock = session.clock
     drives: list[ElmoDrive] = session.drives
@@ -194,11 +192,7 @@ def run_identification(session, spec: IdentificationSpec, run_file: str | Path, 
         "signals_used": ("alternative_signals" if (alternative or spec.signal_set == "alternative_signals")
                          and spec.alternative_signals else "signals"),
         "model_params_mounting": params.mounting,
-        "git_commit": git_commit(),
-        "package_versions": package_versions(),
-        "host": platform.node(),
-        "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "clock": "virtual" if getattr(clock, "virtual", False) else "monotonic",
+        **provenance(clock),
         **(metadata or {}),
     }
     rec = None

@@ -41,7 +41,8 @@ from rig.campaign import Step, estimated_duration_s, operator_change
 from rig.config import CampaignConfig, RigConfig
 from rig.runner.clockmap import ClockMap
 from rig.runner.interlocks import DriveFault, DriveReading, Interlock, OverCurrent, default_interlocks
-from rig.runner.phase import AxisSample, PhaseEstimator, PhaseLock, PhaseTrajectory, measured_phase_deg, wrap_deg
+from rig.runner.phase import (AxisSample, PhaseEstimator, PhaseLock, PhaseTrajectory, RepetitiveGains, RepetitiveTrim,
+                              measured_phase_deg, wrap_deg)
 from rig.runner.fsm_pump import FsmPump
 from rig.runner.sampling import SamplePhase
 from rig.runner.session import RigSession
@@ -201,6 +202,17 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+def provenance(clock) -> dict:
+    """Where and with what a recording was made (every run's metadata carries these keys)."""
+    return {
+        "git_commit": git_commit(),
+        "package_versions": package_versions(),
+        "host": platform.node(),
+        "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "clock": "virtual" if getattr(clock, "virtual", False) else "monotonic",
+    }
+
+
 # ---------------------------------------------------------------------------------------------- runner
 class Runner:
     def __init__(
@@ -243,6 +255,12 @@ class Runner:
         # position loop's lag; the estimator predicts with it and the reference is passed through it
         self.response_lag_s = self.cfg.drives[1].profile.SF * 1e-3 / 2 + RESPONSE_LAG_LOOP_S
         self.estimator = PhaseEstimator(lag_s=self.response_lag_s)
+        pl = campaign.phase_lock
+        # crank-angle-locked feed-forward (phase_lock.repetitive): learns what the PI lock leaves periodic
+        self.repetitive = RepetitiveTrim(
+            self.cpr[1], self.cfg.drives[1].profile.SF * 1e-3,
+            RepetitiveGains(pl.harmonics, pl.learn_gain, pl.lead_ms * 1e-3, pl.max_trim_fraction),
+        ) if pl.repetitive and campaign.phase_strategy == "lock" else None
         self._stop_request: str | None = None
         self._stop_lock = threading.Lock()
         self._pause = False
@@ -360,11 +378,7 @@ class Runner:
                 "campaign": self.camp.model_dump(mode="json"),
                 "steps": [s.as_dict() for s in self.steps],
                 "operator": self.operator,
-                "git_commit": git_commit(),
-                "package_versions": package_versions(),
-                "host": platform.node(),
-                "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "clock": "virtual" if getattr(clock, "virtual", False) else "monotonic",
+                **provenance(clock),
                 "resumed_from_step": self.resumed_from,
                 "tare": self._tare_dict(),
                 **self.metadata,
@@ -507,6 +521,8 @@ class Runner:
                     break
                 v_nom = [hz_to_counts_per_s(f_cmd, c) * d for c, d in zip(self.cpr, self.dirs)]
                 extra = traj.feedforward_counts_s(now)
+                rep = 0.0 if self.repetitive is None else self.repetitive.trim_counts_s(now, v_nom[1])
+                extra += rep
                 jv = [int(round(v_nom[0])), int(round(v_nom[1] + (trim + extra) * self.dirs[1]))]
                 # a new speed is set and read back (JV=v;JV;) at the end of one tick's line and begun (BG;) at
                 # the start of the next one, only if the read-back said v: a JV garbled on the line never runs
@@ -576,9 +592,13 @@ class Runner:
                 ref = ref_path if ref_f is None else ref_f + a_lag * (ref_path - ref_f)
                 ref_f = ref
                 err = wrap_deg(ref - phase)
+                if self.repetitive is not None:  # learns at constant speed, off planned phase moves
+                    self.repetitive.observe(samples[0].t_ns, samples[0].px_counts, wrap_deg(raw - ref),
+                                            f_cmd if state != "ramp" else 0.0, learn=state != "ramp" and not moving)
                 if camp.phase_strategy == "lock":
                     trim = self.lock.trim_counts_s(err, now, v_nom[1], integrate=traj.done(now))
-                u_cmd_deg_s = counts_to_deg(abs(jv[0]) - abs(jv[1]), self.cpr[0])
+                # the repetitive trim cancels a disturbance the estimator does not model: not part of its input
+                u_cmd_deg_s = counts_to_deg(abs(jv[0]) - abs(jv[1]) + rep, self.cpr[0])
                 self._buffer("/phase", now, target_deg=ref, measured_deg=phase, error_deg=err,
                              trim_counts_s=trim + extra)
                 self._buffer("/phase/raw", now, measured_deg=raw)
