@@ -51,12 +51,14 @@ def ports(
     for row in found:
         row["drive"] = None
         row["baud"] = None
+        row["echo"] = None
         if no_probe:
             continue
         result = probe(row["port"], baud_list)
         if result is not None:
             row["drive"] = result.firmware
             row["baud"] = result.baud
+            row["echo"] = result.echo
     if as_json:
         print_json({"ports": found})
         return
@@ -69,6 +71,10 @@ def ports(
     for row in found:
         table.add_row(row["port"], row["description"], row["drive"] or "-", str(row["baud"] or "-"))
     console.print(table)
+    for row in found:
+        if row["echo"] is False:
+            console.print(f"{row['port']}: the drive's echo is off (EO=0, left by a run that did not end "
+                          "normally); `rig run` switches it back on", highlight=False)
 
 
 def status(
@@ -79,7 +85,8 @@ def status(
 ) -> None:
     """Show a drive's identity and state: VR, SN, MO, UM, PX, VX, IQ, SR and MF decoded, EC, TM.
 
-    Read-only: the motor is left exactly as it was.
+    Read-only: the motor is left exactly as it was. A drive whose echo a crashed run left off (EO=0) is
+    detected and read as it is.
     """
     if baud <= 0:
         fail(f"--baud must be positive, got {baud}")
@@ -88,6 +95,7 @@ def status(
     except ElmoException as exc:
         fail(str(exc), EXIT_FAILED)
     try:
+        echo_on = drive.detect_echo()
         st = drive.status()
     except ElmoException as exc:
         fail(str(exc), EXIT_FAILED)
@@ -107,4 +115,6 @@ def status(
                   + " ".join(flags))
     mf = st["MF"]
     table.add_row("MF", "no failure" if not mf["flags"] else f"0x{mf['raw']:X} " + ", ".join(mf["flags"]))
+    if not echo_on:
+        table.add_row("EO", "0 (echo off: left by a run that did not end normally)")
     console.print(table)

@@ -26,6 +26,7 @@ class RigSession:
     daq: Any = None  # a drivers.fsm DaqSource or None
     sim: Any = None  # sim_backends.simrig.SimulatedRig when backend is sim
     notes: list[str] = field(default_factory=list)
+    guard: Any = None  # rig.runner.guard.Guard on hardware: stops the drives if this process dies
     _closed: bool = False
 
     def close(self) -> list[str]:
@@ -49,6 +50,10 @@ class RigSession:
                 self.sim.close()
             except Exception as exc:  # noqa: BLE001
                 problems.append(f"simulator close failed: {exc}")
+        if self.guard is not None:  # after the ports: the guard never shares a line with this process
+            problem = self.guard.disarm()
+            if problem:
+                problems.append(problem)
         return problems
 
 
@@ -92,7 +97,18 @@ def _open_hardware(cfg: RigConfig) -> RigSession:
         daq = SocketDaqSource.from_address(cfg.fsm.socket, rate_hz=cfg.fsm.rate_hz)
     elif cfg.fsm.source == "sim":
         notes.append("fsm.source 'sim' needs backend 'sim'; recording without the force sensor")
-    return RigSession(cfg, clock, drives, daq=daq, notes=notes)
+    return RigSession(cfg, clock, drives, daq=daq, notes=notes, guard=_arm_guard(cfg, notes))
+
+
+def _arm_guard(cfg: RigConfig, notes: list[str]):
+    """The guard process for the open hardware drives (rig.runner.guard), or None with a note saying why."""
+    from rig.runner.guard import GuardError, GuardPort, start_guard
+
+    try:
+        return start_guard([GuardPort(d.name, d.port, d.baud, d.timeout_s) for d in cfg.drives])
+    except GuardError as exc:
+        notes.append(f"no guard process: {exc}")
+        return None
 
 
 def _open_sim(cfg: RigConfig, sim_effects: list[str], sim_truth: str | None) -> RigSession:
