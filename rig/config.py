@@ -171,6 +171,18 @@ class OperatorSpec(_Model):
     name: Optional[str] = None
 
 
+class PhaseLockConfig(_Model):
+    """Options of the ``lock`` strategy. ``repetitive``: add the crank-angle-locked feed-forward of crank 2's
+    jog speed (``rig.runner.phase.RepetitiveTrim``), which learns and cancels the phase error periodic in the
+    crank angle (harmonics 1..``harmonics``)."""
+
+    repetitive: bool = False
+    harmonics: int = Field(6, ge=1, le=20, description="harmonics of the crank frequency learned")
+    learn_gain: float = Field(0.004, gt=0, le=0.5, description="learning gain per telemetry sample (floor)")
+    lead_ms: float = Field(0.0, ge=-50, le=50, description="extra command lead beyond next tick + SF/2, ms")
+    max_trim_fraction: float = Field(0.02, gt=0, le=0.1, description="clamp of the trim, share of jog speed")
+
+
 class CampaignConfig(_Model):
     name: str = Field(..., min_length=1)
     description: str = ""
@@ -179,6 +191,7 @@ class CampaignConfig(_Model):
     steps: Optional[list[StepSpec]] = None
     telemetry_hz: float = Field(200.0, gt=0, le=2000)
     phase_strategy: Literal["lock", "timed_start"] = "lock"
+    phase_lock: PhaseLockConfig = Field(default_factory=PhaseLockConfig)
     ramp_hz_per_s: float = Field(2.0, gt=0, le=50, description="frequency ramp between steps")
     settle_s: float = Field(1.0, ge=0, le=60, description="after a ramp, before a step counts")
     output_dir: Path = Path("runs")

@@ -165,3 +165,137 @@ class PhaseLock:
             self._integral = new_int
         u = max(-limit, min(limit, p + self._integral))
         return -u
+
+
+# ---------------------------------------------------------------------------------- repetitive trim
+def harmonic_gains(harmonics: int, f_hz: float, sf_s: float, min_gain: float = 0.3) -> list[float]:
+    """Learning weight of each harmonic 1..``harmonics`` of the crank frequency ``f_hz``: 1/|sinc| of the
+    drive's SF smoothing (a moving average ``sf_s`` long, whose delay the lead already covers), 0 where the
+    smoothing passes less than ``min_gain`` of it (near its nulls, at multiples of 1/sf_s, the sign of the
+    response flips and learning would diverge)."""
+    out = []
+    for k in range(1, harmonics + 1):
+        x = k * f_hz * sf_s
+        g = 1.0 if x == 0 else math.sin(math.pi * x) / (math.pi * x)
+        out.append(1.0 / g if g >= min_gain else 0.0)
+    return out
+
+
+def learn_profile(coeffs: list[complex], theta_rad: float, residual_deg: float, gain: float,
+                  weights: list[float]) -> list[complex]:
+    """One step of the repetitive learning law (an LMS estimate of each harmonic of the residual).
+
+    The correction profile is C(θ) = Re Σₖ cₖ·e^{jkθ} (degrees of phase, k = 1..len(coeffs)); the residual
+    phase error r measured at crank angle θ carries 2·r·e^{−jkθ} of harmonic k. Each coefficient moves against
+    it: cₖ ← cₖ − gain·wₖ·2·r·e^{−jkθ}. Over samples spread uniformly in θ, a residual periodic in θ with
+    harmonics Eₖ is cancelled at a rate ``gain``·wₖ per sample; noise not locked to θ averages out (the
+    profile then wanders by about √gain·σ). No constant term: the PI lock holds the mean."""
+    out = []
+    for k, (c, w) in enumerate(zip(coeffs, weights), start=1):
+        if w:
+            c = c - gain * w * 2.0 * residual_deg * complex(math.cos(k * theta_rad), -math.sin(k * theta_rad))
+        out.append(c)
+    return out
+
+
+def profile_deg(coeffs: list[complex], theta_rad: float) -> float:
+    """C(θ) = Re Σₖ cₖ·e^{jkθ}, degrees."""
+    return sum((c * complex(math.cos(k * theta_rad), math.sin(k * theta_rad))).real
+               for k, c in enumerate(coeffs, start=1))
+
+
+@dataclass
+class RepetitiveGains:
+    """Crank-angle-locked feed-forward of crank 2's jog speed (see ``RepetitiveTrim``)."""
+
+    harmonics: int = 6
+    learn_gain: float = 0.004  # per telemetry sample, after the start (see ``RepetitiveTrim.observe``)
+    start_samples: int = 200  # the first learning step has gain 2/start_samples, then 2/(n + start_samples)
+    lead_s: float = 0.0  # extra delay beyond the next tick + SF/2 (the drive's position loop)
+    max_trim_fraction: float = 0.02
+
+
+class RepetitiveTrim:
+    """Learns the phase error's profile over crank 1's angle and cancels it with a speed trim of crank 2.
+
+    What the PI lock leaves at constant speed is periodic in the crank angle (the wing loads the two cranks
+    differently within a cycle; each drive's own loop leaves a different servo error). ``observe`` feeds the
+    learning law (``learn_profile``) with the measured phase residual at the measured crank angle; ``trim``
+    gives the jog-speed trim that adds C (learned ≈ −the disturbance) to the phase over the interval the command
+    will be in effect: from the next tick's BG (one loop period later) + SF/2 + ``lead_s`` for one loop period.
+    The profile belongs to one crank frequency: it is cleared when the frequency changes.
+    """
+
+    def __init__(self, counts_per_rev: float, sf_s: float, gains: RepetitiveGains | None = None) -> None:
+        self.cpr = counts_per_rev
+        self.sf_s = sf_s
+        self.g = gains or RepetitiveGains()
+        if not 1 <= self.g.harmonics <= 20:
+            raise ValueError(f"repetitive harmonics must be in 1..20, got {self.g.harmonics}")
+        if not 0 < self.g.learn_gain <= 0.5:
+            raise ValueError(f"repetitive learn_gain must be in (0, 0.5], got {self.g.learn_gain}")
+        self.reset(0.0)
+
+    def reset(self, f_hz: float) -> None:
+        self.f_hz = f_hz
+        self.coeffs = [0j] * self.g.harmonics
+        self.weights = harmonic_gains(self.g.harmonics, f_hz, self.sf_s)
+        self._t_s: float | None = None  # last observed crank-1 sample (host ns, rad)
+        self._theta_s = 0.0
+        self._tick_s: float | None = None
+        self._last_now: float | None = None
+        self._acc_deg = 0.0  # crank 2's phase contribution commanded so far (integral of the trims)
+        self._trims_deg_s = [0.0, 0.0]  # the trims of the last two calls (deg/s), oldest first
+        self.n_learned = 0
+
+    def _angle(self, px_counts: float) -> float:
+        return 2.0 * math.pi * ((px_counts % self.cpr) / self.cpr)
+
+    def observe(self, t_ns: float, px1_counts: float, residual_deg: float, f_hz: float, learn: bool = True) -> None:
+        """Crank 1 at ``px1_counts`` (direction-corrected) at host time ``t_ns``, the phase residual there
+        (measured − target, degrees), at crank frequency ``f_hz``; ``learn=False`` only tracks the angle."""
+        if abs(f_hz - self.f_hz) > 1e-9:
+            self.reset(f_hz)
+        theta = self._angle(px1_counts)
+        self._t_s, self._theta_s = t_ns, theta
+        if learn and f_hz > 0:
+            # fast at first, then the floor gain: 2/(n + n0) makes the error of a harmonic that the drives pass
+            # at ≥ 1/4 of the command shrink at least like 1/√n (a stochastic approximation) while averaging
+            # the measurement noise over all samples so far; then ~1/learn_gain samples
+            gain = max(self.g.learn_gain, 2.0 / (self.n_learned + self.g.start_samples))
+            self.coeffs = learn_profile(self.coeffs, theta, residual_deg, gain, self.weights)
+            self.n_learned += 1
+
+    def trim_counts_s(self, now_ns: float, jog_counts_s: float) -> float:
+        """Trim of crank 2's speed (counts/s, positive = faster = less phase) for the JV built at ``now_ns``.
+
+        A JV built at one call is begun by the next line's BG and runs until the BG of the one after: the
+        trims are integrated over the intervals they were in effect, and each aims that integral — crank 2's
+        phase contribution — at C at the end of its own interval, so the timing errors of single ticks do
+        not add up into a random walk of the phase."""
+        if self._last_now is not None:
+            dt = (now_ns - self._last_now) * 1e-9
+            if 0 < dt < 0.1:
+                self._tick_s = dt if self._tick_s is None else self._tick_s + 0.05 * (dt - self._tick_s)
+                self._acc_deg -= self._trims_deg_s[0] * dt  # the trim of two calls ago ran for this interval
+        self._last_now = now_ns
+        if self._t_s is None or self._tick_s is None or self.f_hz <= 0 or not self.n_learned:
+            self._acc_deg = 0.0
+            self._trims_deg_s = [0.0, 0.0]
+            return 0.0
+        w = 2.0 * math.pi * self.f_hz
+        tick = self._tick_s
+        t_b = (now_ns - self._t_s) * 1e-9 + 2.0 * tick + self.sf_s / 2 + self.g.lead_s
+        acc_a = self._acc_deg - self._trims_deg_s[1] * tick  # + the previous trim, running until our start
+        # the phase (angle1 − angle2) must reach C(b) at the end of the interval: crank 2 slower by the difference
+        trim_deg_s = -(profile_deg(self.coeffs, self._theta_s + w * t_b) - acc_a) / tick
+        limit = abs(jog_counts_s) * self.g.max_trim_fraction * 360.0 / self.cpr
+        trim_deg_s = max(-limit, min(limit, trim_deg_s))
+        self._trims_deg_s = [self._trims_deg_s[1], trim_deg_s]
+        return trim_deg_s * self.cpr / 360.0
+
+    def confirm(self, applied: bool) -> None:
+        """After the line that carried the last trim's JV: ``applied=False`` if the drive did not take it
+        (garbled on the line) — it keeps running the previous one, which is what gets integrated then."""
+        if not applied:
+            self._trims_deg_s[1] = self._trims_deg_s[0]
