@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import resource
 import signal
 import subprocess
 import sys
@@ -33,7 +35,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=41667.0)
+    ap.add_argument("--profile", metavar="FILE", help="cProfile every thread of the runner into FILE (pstats)")
     args = ap.parse_args()
+    profiles = _profile_threads() if args.profile else None
     proc = subprocess.Popen([sys.executable, "-m", "rig", "sim", "serve", "--drives", "2", "--baud", "57600",
                              "--daq-rate", str(args.rate)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -48,9 +52,15 @@ def main() -> None:
                                "ramp_hz_per_s": 8, "settle_s": 0.3})
         session = open_session(rig)
         out = Path(tempfile.mkdtemp()) / "chain.mcap"
+        ru0 = resource.getrusage(resource.RUSAGE_SELF)
         cpu0, wall0 = time.process_time(), time.monotonic()
+        if profiles is not None:
+            profiles[0].enable()
         result = Runner(session, camp, expand(camp), out).run()
         cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
+        ru1 = resource.getrusage(resource.RUSAGE_SELF)
+        if profiles is not None:
+            profiles[0].disable()
         session.close()
     finally:
         proc.send_signal(signal.SIGTERM)
@@ -68,10 +78,41 @@ def main() -> None:
     print(f"FSM: {len(t)} samples over {span:.1f} s at {args.rate:g} S/s x 6 channels; "
           f"dropped samples: {lost} (target 0)")
     print(f"CPU of the runner process: {cpu:.2f} s = {100 * cpu / wall:.1f} % of the run time (target <= 10 %)")
+    print(f"  user {ru1.ru_utime - ru0.ru_utime:.2f} s, system {ru1.ru_stime - ru0.ru_stime:.2f} s; context "
+          f"switches {(ru1.ru_nvcsw - ru0.ru_nvcsw) / wall:.0f}/s voluntary, "
+          f"{(ru1.ru_nivcsw - ru0.ru_nivcsw) / wall:.0f}/s involuntary; load average {os.getloadavg()[0]:.2f}")
     ticks = result.telemetry_hz * result.duration_s
     print(f"ticks: {ticks:.0f} (both drives each), {1e6 * cpu / max(ticks, 1):.0f} us CPU per tick incl. FSM + "
           f"recording; noisy ticks {result.noisy_ticks}, JVs re-sent {result.jv_reasserts}")
     print(f"file: {out.stat().st_size / 1e6:.1f} MB")
+    if profiles is not None:
+        import pstats
+        st = pstats.Stats(profiles[0])
+        for p in profiles[1:]:
+            st.add(p)
+        st.dump_stats(args.profile)
+        print(f"profile of {len(profiles)} threads: {args.profile}")
+
+
+def _profile_threads() -> list:
+    """A cProfile.Profile for the main thread (first) and one per thread started from now on."""
+    import cProfile
+    import threading
+
+    profiles = [cProfile.Profile(time.thread_time)]
+    run = threading.Thread.run
+
+    def profiled_run(self):
+        p = cProfile.Profile(time.thread_time)
+        profiles.append(p)
+        p.enable()
+        try:
+            run(self)
+        finally:
+            p.disable()
+
+    threading.Thread.run = profiled_run
+    return profiles
 
 
 if __name__ == "__main__":

@@ -50,6 +50,12 @@ PROBE_BAUDS = (57600, 115200, 19200, 38400, 9600)
 SEMIQ_GRACE_BYTES = 3
 # Paced reading (quick-command lines): the first read waits for this share of the last same-shaped line's time.
 PACE_FRACTION = 0.6
+# paced reading after a partial reply: sleep until this many byte times before the line's expected end (the
+# bytes of the last line of that shape) instead of waking per chunk. None: off. Measured: ~2 points less CPU on
+# bench/recording_chain.py (half the wakeups), but under 1e-3 line noise (tests/runner/test_runner_noise.py,
+# virtual clock) the true phase error's max grew in every comparison: 0.07 -> 0.11..0.42 deg (seed 0, margins
+# 0..6), 0.08 -> 0.35 (seed 2), 0.77 -> 2.28 (seed 3) — not understood yet, so off
+PACE_MARGIN_BYTES: int | None = None
 # Registers whose value is text; every other query answers a number (anything else is a garbled reply).
 TEXT_REGISTERS = frozenset({"VR"})
 # Error codes a corrupted byte can cause in a well-formed query: retried for idempotent lines only.
@@ -83,6 +89,8 @@ class ProbeResult:
     port: str
     baud: int
     firmware: str
+    echo: bool = True
+    """The drive's echo state as found (off: left so by a run that did not end normally; not changed)."""
 
 
 @dataclass
@@ -174,6 +182,7 @@ class ElmoDrive:
         self._lock = threading.Lock()
         self._closed = False
         self._reply_ns: dict[str, int] = {}  # paced reading: how long the last line of each shape took
+        self._reply_len: dict[str, int] = {}  # paced reading: how many bytes its replies were
         baud = getattr(port, "baudrate", None) or baudrate
         self._byte_time_s = 10.0 / float(baud)
         # reads block at most this long so that the overall deadline is kept closely
@@ -235,10 +244,19 @@ class ElmoDrive:
         line = encode_line(commands)
         port = self.port
         try:
-            if port.in_waiting:
-                port.reset_input_buffer()
-            t_write = self.clock.now_ns()
-            port.write(line)
+            fd = self._posix_fd()
+            if fd is not None:
+                # POSIX fast path: stale input found by a zero-timeout select instead of the in_waiting ioctl,
+                # the line written by one os.write instead of pyserial's write (timeout objects + a select)
+                if _posix_stale(fd):
+                    port.reset_input_buffer()
+                t_write = self.clock.now_ns()
+                _posix_write(port, fd, line)
+            else:
+                if port.in_waiting:
+                    port.reset_input_buffer()
+                t_write = self.clock.now_ns()
+                port.write(line)
         except (serial.SerialException, OSError) as exc:
             raise ElmoConnectionError(self.name, f"write failed ({exc}); is the cable connected?") from exc
         self.stats.transactions += 1
@@ -259,8 +277,22 @@ class ElmoDrive:
         t_last = 0
         if f.wake_ns is not None and clock.now_ns() < f.wake_ns:
             clock.sleep_until_ns(f.wake_ns)
+        # paced reading, after a part of the replies: sleep while most of the rest is on the line (the last
+        # line of this shape had `expect` bytes; wake PACE_MARGIN_BYTES early) instead of once per chunk
+        expect = (self._reply_len.get(f.shape) if f.shape is not None and PACE_MARGIN_BYTES is not None
+                  else None)
+        fd = self._posix_fd()
+        read_timeout = self.port.timeout
         while not parser.done:
-            chunk = self._read_some(command_text, received, parser.min_remaining())
+            if fd is not None:  # the direct read, without _read_some's per-call port checks
+                try:
+                    chunk = _posix_read(fd, read_timeout)
+                except (serial.SerialException, OSError) as exc:
+                    raise ElmoConnectionError(
+                        self.name, f"read failed after {command_text!r} ({exc}); the drive or cable was lost"
+                    ) from exc
+            else:
+                chunk = self._read_some(command_text, received, parser.min_remaining())
             if chunk:
                 received += chunk
                 try:
@@ -269,6 +301,11 @@ class ElmoDrive:
                     raise ElmoProtocolError(str(exc), command_text, bytes(received), self.name) from None
                 if f.quiet_ns is not None:
                     t_last = clock.now_ns()
+                    if expect is not None:
+                        rest = expect - len(received) - PACE_MARGIN_BYTES
+                        if rest > 0 and not parser.done:
+                            clock.sleep_until_ns(t_last + int(rest * self._byte_time_s * 1e9))
+                        expect = None  # once per line: then every chunk as it comes
             else:
                 now = clock.now_ns()
                 if now >= f.deadline_ns:
@@ -294,6 +331,7 @@ class ElmoDrive:
         if f.shape is not None:
             # converges on the replies' arrival: waking after it makes the next wait shorter
             self._reply_ns[f.shape] = t_done - f.t_write_ns
+            self._reply_len[f.shape] = len(received)
         self.stats.bytes_read += len(received)
         replies = _Replies(parser.replies)
         replies.parsed = parsed = []
@@ -451,6 +489,21 @@ class ElmoDrive:
                     last = "no clean answer to EO="
                 self._drain()
         raise ElmoProtocolError(f"cannot set the drive's echo (EO={want}): {last}", f"EO={want};", port=self.name)
+
+    def detect_echo(self) -> bool:
+        """Read the drive's echo state with ``EO;`` (answer ``EO;1;`` with echo on, ``0;`` with it off) and parse
+        with it from now on. The drive is not changed (a crashed run may have left it with ``EO=0``). Garbled or
+        missing answers are drained and retried; raises ElmoProtocolError when no clean answer comes."""
+        last = b""
+        with self._lock:
+            for _ in range(1 + max(self.retries, 1)):
+                got = self._raw_exchange(b"EO;", (b"EO;1;", b"EO;0;", b"0;", b"1;"))
+                if got is not None:
+                    self.echo = got.startswith(b"EO")
+                    return self.echo
+                self._drain()
+        raise ElmoProtocolError("cannot read the drive's echo state: no clean answer to EO; (is it an ELMO drive "
+                                "at this baud rate?)", "EO;", last, port=self.name)
 
     def _raw_exchange(self, line: bytes, answers: tuple[bytes, ...]) -> bytes | None:
         """Write ``line`` and read until the bytes equal one of ``answers`` (None: garbled or timed out)."""
@@ -715,6 +768,23 @@ def _posix_read(fd: int, timeout_s: float | None) -> bytes:
     return buf
 
 
+def _posix_stale(fd: int) -> bool:
+    """Whether bytes are waiting on ``fd``: a zero-timeout ``select`` (pyserial's ``in_waiting`` is an ioctl plus
+    a struct unpack). The bytes stay where they are."""
+    return bool(select.select([fd], [], [], 0)[0])
+
+
+def _posix_write(port: serial.SerialBase, fd: int, data: bytes) -> None:
+    """``port.write(data)`` as one ``os.write`` when the kernel takes it all (a line of a few dozen bytes into
+    an empty transmit buffer, always in practice); the rest, if any, by pyserial's write with its timeouts."""
+    try:
+        n = os.write(fd, data)
+    except BlockingIOError:
+        n = 0
+    if n < len(data):
+        port.write(data[n:])
+
+
 def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout_s: float = 0.02) -> serial.SerialBase:
     """Open a serial port or URL (8N1, no flow control) with a clear error on failure."""
     try:
@@ -734,7 +804,8 @@ def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout_s: float = 0.02) -
 
 
 def probe(url: str, bauds: Sequence[int] = PROBE_BAUDS, timeout_s: float = 0.15) -> ProbeResult | None:
-    """Find the baud rate of a drive on ``url`` by the echo of a terminator, then identify it by VR.
+    """Find the baud rate of a drive on ``url`` by the echo of a terminator (a drive with its echo off: by the
+    answer to ``EO;``), then identify it by VR. The drive's echo state is reported, not changed.
 
     Returns None when nothing answers like a SimplIQ drive at any of ``bauds``.
     """
@@ -753,15 +824,23 @@ def probe(url: str, bauds: Sequence[int] = PROBE_BAUDS, timeout_s: float = 0.15)
                 port.reset_input_buffer()
                 port.write(b";")
                 echo = _read_for(drive, 1, timeout_s)
+                if echo == b"":
+                    # no echo at all: a drive left with EO=0 (by a run that did not end normally) answers a
+                    # bare terminator with nothing, but the query EO; with "0;"
+                    port.reset_input_buffer()
+                    port.write(b"EO;")
+                    if _read_for(drive, 2, timeout_s) != b"0;":
+                        continue
+                    drive.echo = False
+                elif echo != b";":
+                    continue
             except (serial.SerialException, OSError):
                 return None
-            if echo != b";":
-                continue
             try:
                 vr = drive.query("VR")
             except ElmoException:
                 continue
-            return ProbeResult(url, baud, str(vr))
+            return ProbeResult(url, baud, str(vr), echo=drive.echo)
         finally:
             drive.close()
     return None

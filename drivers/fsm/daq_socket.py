@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import socket
 import struct
+import time
 from collections import deque
 
 import numpy as np
@@ -46,6 +47,10 @@ HEADER_SIZE = HEADER.size  # 36
 DTYPE_CODES = {1: np.dtype("<f4"), 2: np.dtype("<f8")}
 MAX_SAMPLES_PER_FRAME = 1 << 24
 MAX_CHANNELS = 64
+# paced reads of a block: after a frame, sleep this share of the time the missing samples take to come
+# (at most PACE_MAX_S), so the reader wakes a few times per block instead of once per frame
+PACE_FRACTION = 0.6
+PACE_MAX_S = 0.02
 
 
 def encode_block(block: DaqBlock, dtype: str = "float64") -> bytes:
@@ -238,7 +243,12 @@ class SocketDaqSource(DaqSourceBase):
         """Receive until ``n`` contiguous samples (or a gap, or EOF) are buffered."""
         assert self._sock is not None
         self._sock.settimeout(timeout_s if timeout_s > 0 else None)
-        while not self._eof and self._chunks._contiguous() < n and not self._gap_buffered():
+        paced = False
+        while not self._eof and (have := self._chunks._contiguous()) < n and not self._gap_buffered():
+            if paced and have and self.rate_hz > 0:
+                # paced: sleep while most of the missing samples are still to come (they queue in the socket
+                # buffer) instead of waking for every frame the server sends — fewer wakeups and recv calls
+                time.sleep(min(PACE_FRACTION * (n - have) / self.rate_hz, PACE_MAX_S))
             try:
                 data = self._sock.recv(self._recv_bytes)
             except socket.timeout:
@@ -250,6 +260,7 @@ class SocketDaqSource(DaqSourceBase):
                 break
             for block in self._decoder.feed(data):
                 self._accept(block)
+            paced = True
 
     def _gap_buffered(self) -> bool:
         blocks = self._chunks._blocks

@@ -45,6 +45,9 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 MESSAGE_HEADER_SIZE = 1 + 8 + 2 + 4 + 8 + 8  # opcode, record length, channel, sequence, log, publish
 _MSG_HEADER = struct.Struct("<BQHIQQ")
 COMPRESSIONS = ("zstd", "lz4", "none")
+# zstd's fast mode: at 2 x 41.67 k FSM messages/s it costs ~0.7 % of a core less than level 1 for ~16 % more
+# bytes (the float32 payloads compress poorly at any level); bench/recording.py --level compares
+ZSTD_DEFAULT_LEVEL = -3
 
 
 def record_dtype(payload: np.dtype | int) -> np.dtype:
@@ -68,7 +71,7 @@ class _Compressor:
         if kind == "zstd":
             import zstandard
 
-            self._c = zstandard.ZstdCompressor(level=1 if level is None else level)
+            self._c = zstandard.ZstdCompressor(level=ZSTD_DEFAULT_LEVEL if level is None else level)
             self.compress = self._c.compress
         elif kind == "lz4":
             import lz4.frame

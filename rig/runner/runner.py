@@ -259,7 +259,8 @@ class Runner:
         # crank-angle-locked feed-forward (phase_lock.repetitive): learns what the PI lock leaves periodic
         self.repetitive = RepetitiveTrim(
             self.cpr[1], self.cfg.drives[1].profile.SF * 1e-3,
-            RepetitiveGains(pl.harmonics, pl.learn_gain, pl.lead_ms * 1e-3, pl.max_trim_fraction),
+            RepetitiveGains(harmonics=pl.harmonics, learn_gain=pl.learn_gain, lead_s=pl.lead_ms * 1e-3,
+                            max_trim_fraction=pl.max_trim_fraction),
         ) if pl.repetitive and campaign.phase_strategy == "lock" else None
         self._stop_request: str | None = None
         self._stop_lock = threading.Lock()
@@ -533,10 +534,12 @@ class Runner:
                 samples: list[AxisSample] = []
                 if self._line_noise(rec, results, now):
                     self._settle_jv(results, jv, sent_jv)
+                    self._confirm_repetitive(jv, sent_jv)
                     clock.sleep_until_ns(now + tick_ns)
                     continue
                 self._raise_for(results)
                 self._settle_jv(results, jv, sent_jv)
+                self._confirm_repetitive(jv, sent_jv)
                 garbled = False
                 for i, r in enumerate(results):
                     name = self.cfg.drives[i].name
@@ -677,6 +680,11 @@ class Runner:
                 line += [Command("JV", None, jv[i]), JV_QUERY]
             lines.append(line)
         return lines, lead
+
+    def _confirm_repetitive(self, jv: list[int], sent_jv: list) -> None:
+        """Tell the repetitive trim whether crank 2 will run this tick's JV (verified, or unchanged)."""
+        if self.repetitive is not None:
+            self.repetitive.confirm(self._bg_pending[1] or sent_jv[1] == jv[1])
 
     def _settle_jv(self, results, jv: list[int], sent_jv: list) -> None:
         """After a tick: a JV read back as sent waits for the next line's BG; one read back different (garbled
