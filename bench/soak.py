@@ -51,7 +51,9 @@ def main() -> None:
     for link in session.sim.links:
         link.set_faults(corrupt_prob=args.corrupt)
     rt = session.sim.runtime
-    err = {"n": 0, "max": 0.0, "sq": 0.0}  # running statistics: an hour at 100 Hz must not grow a list
+    # per simulated second: [n, max |err|, sum err^2] — an hour at 100 Hz must not grow a list of samples, and
+    # only the seconds inside the dwell count (the ramp-down at the end holds no phase)
+    err_s: dict[int, list[float]] = {}
     mem: list[tuple[float, float]] = []
     t0 = rt.t_ns
 
@@ -60,9 +62,10 @@ def main() -> None:
             t = (r.t_ns - t0) * 1e-9
             if t > 5.0:
                 e_deg = math.degrees(r.plant.crank_angle_rad(0) - r.plant.crank_angle_rad(1)) - 7.0
-                err["n"] += 1
-                err["max"] = max(err["max"], abs(e_deg))
-                err["sq"] += e_deg * e_deg
+                b = err_s.setdefault(int(t), [0, 0.0, 0.0])
+                b[0] += 1
+                b[1] = max(b[1], abs(e_deg))
+                b[2] += e_deg * e_deg
             if r.steps % 240000 == 0:  # every simulated minute
                 mem.append((t, rss_mb()))
 
@@ -89,7 +92,11 @@ def main() -> None:
     period = float(np.median(dt)) if dt.size else 1.0
     gaps = np.maximum(np.round(dt / period) - 1, 0)
     expected = rec_n[0] + int(gaps.sum())
-    e_max, e_rms = (err["max"], math.sqrt(err["sq"] / err["n"])) if err["n"] else (math.nan, math.nan)
+    t_dwell_end_s = (result.steps[0].t_end_ns - t0) * 1e-9 if result.steps else 0.0
+    inside = [b for s, b in err_s.items() if s + 1 <= t_dwell_end_s]
+    n_in = sum(b[0] for b in inside)
+    e_max, e_rms = ((max(b[1] for b in inside), math.sqrt(sum(b[2] for b in inside) / n_in)) if n_in
+                    else (math.nan, math.nan))
     lines = [
         f"soak, {time.strftime('%Y-%m-%d')}, {platform.node()} {platform.machine()}, python {platform.python_version()}: "
         f"{args.minutes:g} min dwell at 3 Hz, phs 7°, {args.corrupt:g} of the bytes corrupted both ways on both "
@@ -103,7 +110,7 @@ def main() -> None:
         f"recorded span the loop ran {expected} ticks at its period of {period * 1e-6:.2f} ms, {expected - rec_n[0]} "
         f"have no sample ({skipped} skipped for garbled replies, the rest spent in retries and quiet-line waits); longest gap "
         f"{int(gaps.max()) if gaps.size else 0} ticks",
-        f"true phase error after the first 5 s (simulator ground truth, 100 Hz): max {e_max:.4f}°, "
+        f"true phase error from 5 s to the end of the dwell (simulator ground truth, 100 Hz): max {e_max:.4f}°, "
         f"rms {e_rms:.4f}°",
         "memory (max RSS, MB) per simulated minute: " + " ".join(f"{m:.0f}" for _, m in mem),
     ]

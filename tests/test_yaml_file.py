@@ -14,7 +14,7 @@ from rig.model import ModelParamsError, load_params
     (None, "cannot read the file (No such file or directory)"),
     (b"\xff\xfe not text", "not a UTF-8 text file (byte 0)"),
     (b"a: [1, 2\nb: :", "not valid YAML at line 2, column 2: expected ',' or ']'"),
-    (b"[" * 3000, "not usable YAML: nested too deeply"),
+    (b"[" * 1000, "not usable YAML: nested too deeply"),
 ])
 def test_every_loader_reports_the_same_problem(tmp_path, content, problem):
     p = tmp_path / "f.yaml"

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from tests.runner.test_runner_sim import assert_safe_end, make
 
 F_HZ = 4.0
@@ -34,8 +36,9 @@ def _begun_and_taken(log) -> tuple[list[int], list[int]]:
     return begun, taken
 
 
-def test_run_at_1e3_corrupted_bytes_stays_phase_locked_and_never_begins_a_garbled_jv(tmp_path):
-    runner, session = make(tmp_path, CAMP, fsm=False)
+@pytest.mark.parametrize("seed", [0, 3])
+def test_run_at_1e3_corrupted_bytes_stays_phase_locked_and_never_begins_a_garbled_jv(tmp_path, seed):
+    runner, session = make(tmp_path, CAMP, fsm=False, seed=seed)
     rt = session.sim.runtime
     truth = []
     rt.add_step_hook(lambda r: truth.append((r.t_ns, math.degrees(r.plant.crank_angle_rad(0)
@@ -43,7 +46,6 @@ def test_run_at_1e3_corrupted_bytes_stays_phase_locked_and_never_begins_a_garble
                      if r.steps % 8 == 0 else None)
     for link in session.sim.links:
         link.set_faults(corrupt_prob=1e-3)
-    t0 = rt.t_ns
     result = runner.run()
     session.close()
     assert result.exit_reason == "finished", result.exit_reason
@@ -51,9 +53,11 @@ def test_run_at_1e3_corrupted_bytes_stays_phase_locked_and_never_begins_a_garble
     assert result.noisy_ticks > 0
     summary = result.as_dict()
     assert summary["jv_reasserts"] == result.jv_reasserts
-    # the true phase over the dwell (after ramp 0.5 s, settling 0.5 s and the phase move's 2 s)
-    errs = [abs(p - 7.0) for t, p in truth if 3.0e9 < t - t0 < 4.5e9]
-    assert len(errs) > 100 and max(errs) < 0.3, max(errs)
+    # the true phase over the last 1.2 s of the dwell (after ramp, settling and the phase move; before the
+    # ramp-down, where nothing holds the phase)
+    t_end = result.steps[0].t_end_ns
+    errs = [abs(p - 7.0) for t, p in truth if t_end - 1.2e9 < t <= t_end]
+    assert len(errs) > 100 and max(errs) < 0.15, max(errs)
     garbled_taken = 0
     for d in rt.drives:
         begun, taken = _begun_and_taken(d.log)

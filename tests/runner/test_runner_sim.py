@@ -28,10 +28,12 @@ CAMPAIGN = {
 }
 
 
-def make(tmp_path: Path, campaign: dict | None = None, fsm: bool = True, **safety):
+def make(tmp_path: Path, campaign: dict | None = None, fsm: bool = True, seed: int | None = None, **safety):
     rig = load_rig(experiment_file("sim_rig.yaml"))
     if not fsm:
         rig.fsm.source = "none"
+    if seed is not None:
+        rig.sim.seed = seed
     for k, v in safety.items():
         setattr(rig.safety, k, v)
     camp = parse_campaign(campaign or CAMPAIGN)
