@@ -770,12 +770,17 @@ class Runner:
     def _confirm_status(self, readings: list[DriveReading]) -> None:
         """A motor failure or motor-off seen in telemetry is read again on its own before it ends the run: a
         digit garbled on the line (MF;0; arriving as MF;4;) must not pass for a fault. A real fault is latched
-        in the drive and reads the same twice; a query that fails here counts as the fault."""
+        in the drive and reads the same twice; a query that fails here counts as the fault.
+
+        The line is drained first: with the echo off, a byte garbled into a terminator ends a reply early (PX..MO
+        parse with one value short, MF taking a digit of IQ) and the reply's real tail ("…;0;1;") is still on its
+        way — read as the answer to the confirmation it would turn MF = 0 into MF = 1 (found by the one-hour soak)."""
         for i, rd in enumerate(readings):
             if not (rd.mf or rd.mo == 0):
                 continue
             d = self.s.drives[i]
             try:
+                d._drain()
                 vals = d.read("MF", "MO")
                 rd.mf, rd.mo = int(vals["MF"]), int(vals["MO"])
             except ElmoException:
@@ -786,6 +791,7 @@ class Runner:
         readings = []
         for i, (d, r) in enumerate(zip(self.s.drives, results)):
             try:
+                d._drain()  # the garbled reply's tail may still be on its way (see _confirm_status)
                 vals = d.read("MF", "MO")
                 if int(vals["MF"]) or int(vals["MO"]) == 0:
                     vals = d.read("MF", "MO")  # confirmed as _confirm_status does: a real fault reads twice
@@ -807,6 +813,7 @@ class Runner:
             if why and isinstance(lock, OverCurrent):
                 for d, rd in zip(self.s.drives, readings):
                     try:
+                        d._drain()  # the garbled reply's tail may still be on its way (see _confirm_status)
                         rd.iq_a = float(d.read("IQ")["IQ"])
                     except ElmoException:
                         pass  # keep what telemetry said: the check then ends the run

@@ -54,10 +54,14 @@ def test_run_at_1e3_corrupted_bytes_stays_phase_locked_and_never_begins_a_garble
     summary = result.as_dict()
     assert summary["jv_reasserts"] == result.jv_reasserts
     # the true phase over the last 1.2 s of the dwell (after ramp, settling and the phase move; before the
-    # ramp-down, where nothing holds the phase)
+    # ramp-down, where nothing holds the phase): held, and converged by the end. At this rate (10x the soak's)
+    # the garbled ticks of the first seconds can bias the measured phase by up to ~1 deg for ~2 s (seed 3:
+    # 0.38 deg left 1 s before the end, 0.04 deg at the end); at 1e-4 it holds 0.075 deg for an hour.
     t_end = result.steps[0].t_end_ns
     errs = [abs(p - 7.0) for t, p in truth if t_end - 1.2e9 < t <= t_end]
-    assert len(errs) > 100 and max(errs) < 0.15, max(errs)
+    assert len(errs) > 100 and max(errs) < 0.5, max(errs)
+    tail = [abs(p - 7.0) for t, p in truth if t_end - 0.3e9 < t <= t_end]
+    assert max(tail) < 0.1, max(tail)
     garbled_taken = 0
     for d in rt.drives:
         begun, taken = _begun_and_taken(d.log)
@@ -83,3 +87,23 @@ def test_start_up_with_a_drive_left_in_echo_off(tmp_path):
     session.close()
     assert result.exit_reason == "finished", result.exit_reason
     assert all(sd.echo for sd in session.sim.runtime.drives)
+
+
+def test_a_status_confirmation_is_not_fooled_by_the_tail_of_a_garbled_reply(tmp_path):
+    """With the echo off, a byte garbled into ';' ends a reply early and its real tail is still on the line when
+    the runner asks MF;MO; again to confirm a fault it saw: read as the confirmation's answer, the tail turned
+    MF = 0 into a motor failure (the one-hour soak stopped on 'feedback_not_ready (MF=0x1)' that way)."""
+    from rig.runner.interlocks import DriveReading
+
+    camp = {"name": "t", "steps": [{"f_hz": 1, "phs_deg": 0, "dwell_s": 0.3}], "ramp_hz_per_s": 8, "settle_s": 0.1}
+    runner, session = make(tmp_path, camp, fsm=False)
+    d = session.drives[0]
+    d.set_echo(False)
+    true = d.read("MF", "MO")
+    assert int(true["MF"]) == 0 and int(d.read("UM")["UM"]) == 5
+    d.port.write(b"UM;")  # a reply still in flight ("5;") when the confirmation is sent
+    rd = DriveReading(d.name, 0, 0.0, 0.0, mf=264, mo=1)  # what the garbled telemetry said
+    runner._confirm_status([rd])
+    assert (rd.mf, rd.mo) == (int(true["MF"]), int(true["MO"]))
+    d.set_echo(True)
+    session.close()
