@@ -19,6 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from doc_sections import section as _section  # noqa: E402 - bench/ is the script folder
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -140,15 +141,6 @@ def main() -> int:
 
 
 KEPT = ("## Bad input: fuzz cases tried", "## Soak")
-
-
-def _section(doc: str, heading: str) -> str:
-    """The section of ``doc`` that starts at ``heading`` (up to the next '## '), or ''."""
-    start = doc.find(heading)
-    if start < 0:
-        return ""
-    nxt = doc.find("\n## ", start + len(heading))
-    return doc[start:] if nxt < 0 else doc[start:nxt + 1].rstrip("\n")
 
 
 if __name__ == "__main__":

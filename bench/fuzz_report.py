@@ -22,21 +22,12 @@ import tempfile
 import time
 from pathlib import Path
 
+from doc_sections import replace_section  # noqa: E402 - bench/ is the script folder
 ROOT = Path(__file__).resolve().parents[1]
 OURS = ["tests/reliability/test_fuzz_config.py", "tests/reliability/test_fuzz_salvage.py"]
 EXISTING = ["tests/elmo/test_protocol.py", "tests/sim/test_whistle_interpreter.py"]
 SECTION = "## Bad input: fuzz cases tried"
 STAT_RE = re.compile(r"(\d+) passing, (\d+) failing, and (\d+) invalid")
-
-
-def replace_section(doc: str, heading: str, body: str) -> str:
-    """``doc`` with the section that starts at ``heading`` (up to the next '## ') replaced by ``body``."""
-    start = doc.find(heading)
-    if start < 0:
-        return doc.rstrip("\n") + "\n\n" + body.rstrip("\n") + "\n"
-    nxt = doc.find("\n## ", start + len(heading))
-    end = len(doc) if nxt < 0 else nxt + 1
-    return doc[:start] + body.rstrip("\n") + "\n" + ("\n" + doc[end:] if nxt >= 0 else "")
 
 
 def parse_statistics(out: str) -> dict[str, int]:

@@ -23,6 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from doc_sections import replace_section  # noqa: E402 - bench/ is the script folder
 import numpy as np
 
 from rig.campaign import expand
@@ -124,16 +125,6 @@ def main() -> None:
 
 
 SECTION = "## Soak"
-
-
-def replace_section(doc: str, heading: str, body: str) -> str:
-    """``doc`` with the section that starts at ``heading`` (up to the next '## ') replaced by ``body``."""
-    start = doc.find(heading)
-    if start < 0:
-        return doc.rstrip("\n") + "\n\n" + body.rstrip("\n") + "\n"
-    nxt = doc.find("\n## ", start + len(heading))
-    end = len(doc) if nxt < 0 else nxt + 1
-    return doc[:start] + body.rstrip("\n") + "\n" + ("\n" + doc[end:] if nxt >= 0 else "")
 
 
 if __name__ == "__main__":

@@ -167,19 +167,13 @@ def resume(
 
 
 def _demo_tare(rig, path: Path) -> Optional[Path]:
-    from drivers.fsm import FsmReader, load_calibration, measure_tare, save_tare
     from rig.runner.session import open_session
 
     session = open_session(rig)
     try:
         if session.daq is None:
             return None
-        cal = load_calibration(rig.fsm.calibration)
-        session.daq.start()
-        try:
-            save_tare(measure_tare(FsmReader(session.daq, cal), 1.0, calibration=cal), path)
-        finally:
-            session.daq.stop()
+        session.tare_at_rest(1.0, path)
     finally:
         session.close()
     return path

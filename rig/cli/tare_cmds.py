@@ -23,7 +23,7 @@ def tare(
 ) -> None:
     """Measure the force sensor with the set-up at rest and save mean wrench + noise floor to a tare file,
     which the reader then subtracts. The motors stay off."""
-    from drivers.fsm import DaqError, FsmReader, load_calibration, measure_tare, save_tare
+    from drivers.fsm import DaqError
     from rig.cli.run_cmds import experiment_file
     from rig.config import ConfigError, load_rig
     from rig.runner.session import SessionError, open_session
@@ -40,19 +40,8 @@ def tare(
     except SessionError as exc:
         fail(str(exc), EXIT_FAILED)
     try:
-        if session.daq is None:
-            fail("this rig has no force sensor to tare (fsm.source is none or the simulator has no DAQ)", EXIT_FAILED)
-        for d in session.drives:
-            d.motor_off()
-        cal = load_calibration(rig.fsm.calibration)
-        reader = FsmReader(session.daq, cal)
-        session.daq.start()
-        try:
-            t = measure_tare(reader, seconds, calibration=cal)
-        finally:
-            session.daq.stop()
-        save_tare(t, target)
-    except DaqError as exc:
+        t = session.tare_at_rest(seconds, target)
+    except (SessionError, DaqError) as exc:
         fail(str(exc), EXIT_FAILED)
     finally:
         session.close()

@@ -34,6 +34,7 @@ from drivers.elmo.drive import transact_concurrently
 from drivers.elmo.protocol import Command
 from drivers.units import deg_to_counts
 from rig.control.signals import Signal, signal_a
+from rig.runner.stop import all_off, stop_both
 
 PULSE_S = 0.2  # duration of the initial-deflection pulse
 
@@ -282,28 +283,17 @@ def run_identification(session, spec: IdentificationSpec, run_file: str | Path, 
 
 
 def shutdown(drives: list[ElmoDrive], um_before: list[int | None]) -> tuple[list[str], bool | None]:
-    """``TC=0;ST;MO=0;`` on both drives back to back; MO=0 alone when that failed; MO read back; UM restored."""
-    problems: list[str] = []
-    res = transact_concurrently([(d, [Command("TC", None, 0.0), Command("ST"), Command("MO", None, 0)])
-                                 for d in drives])
-    for d, r in zip(drives, res):
-        if isinstance(r, ElmoException):
+    """``TC=0;ST;MO=0;`` on both drives back to back (rig/runner/stop.py); UM restored where MO reads 0."""
+    problems, off = stop_both(drives, first=[Command("TC", None, 0.0)], end_partial=False)
+    for d, um, is_off in zip(drives, um_before, off):
+        if is_off is None:
+            problems.append(f"{d.name}: cannot confirm MO=0")
+        elif is_off and um is not None and um != 1:
             try:
-                d.motor_off()
-            except ElmoException as exc:
-                problems.append(f"{d.name}: {exc}")
-    motors_off: bool | None = True
-    for d, um in zip(drives, um_before):
-        try:
-            if d.query_int("MO") != 0:
-                motors_off = False
-                problems.append(f"{d.name}: MO still 1 after MO=0")
-            elif um is not None and um != 1:
                 d.set_unit_mode(um)
-        except ElmoException as exc:
-            motors_off = None if motors_off else motors_off
-            problems.append(f"{d.name}: cannot confirm MO=0 / restore UM: {exc}")
-    return problems, motors_off
+            except ElmoException as exc:
+                problems.append(f"{d.name}: cannot restore UM={um}: {exc}")
+    return problems, all_off(off)
 
 
 def execute(spec: IdentificationSpec, cfg, out_dir: str | Path, *, sim_effects: list[str] | None = None,

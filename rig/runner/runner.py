@@ -46,6 +46,7 @@ from rig.runner.phase import (AxisSample, PhaseEstimator, PhaseLock, PhaseTrajec
 from rig.runner.fsm_pump import FsmPump
 from rig.runner.sampling import SamplePhase
 from rig.runner.session import RigSession
+from rig.runner.stop import all_off, stop_both
 
 TELEMETRY = ("PX", "TM", "VX", "IQ")
 # the commands of every tick, made once (each caches its encoded text)
@@ -983,32 +984,10 @@ class Runner:
 
     def _shutdown(self, rec, fault: bool, reason: str) -> tuple[list[str], bool | None]:
         """ST then MO=0 on both drives, each attempted whatever happened before; then the recording."""
-        problems: list[str] = []
-        # one line "ST;MO=0;" to both drives, written back to back: the drive executes both commands as they
-        # arrive (≈ 1.4 ms at 57600 baud), whether or not its reply comes back in time
-        # a bare ';' first ends any half command an interrupted tick left in a drive (else "ST" would be glued
-        # to it and refused); a first short attempt (the replies take ~2 ms), then MO=0 alone with the retries
-        for d in self.s.drives:
-            d.end_partial_message()
-        res = transact_concurrently([(d, [Command("ST"), Command("MO", None, 0)]) for d in self.s.drives],
-                                    quiet_s=QUIET_S, timeout_s=SHUTDOWN_FIRST_REPLY_S)
-        for d, r in zip(self.s.drives, res):
-            if isinstance(r, ElmoError) and r.command == "ST;" and r.code == codes.EC_MOTOR_MUST_BE_ON:
-                continue  # ST with the motor already off: MO=0 on the same line still ran
-            if isinstance(r, ElmoException):
-                # no (clean) reply: say MO=0 once more on its own (idempotent, retried by the driver)
-                try:
-                    d.motor_off()
-                except ElmoException as exc:
-                    problems.append(f"{d.name}: {exc}")
-        motors_off: bool | None = True
-        for d in self.s.drives:
-            try:
-                if d.query_int("MO") != 0:
-                    motors_off = False
-                    problems.append(f"{d.name}: MO still 1 after MO=0")
-            except ElmoException:
-                motors_off = None  # cannot confirm over a lost line
+        # ";ST;MO=0;" to both drives back to back (rig/runner/stop.py): a first short attempt (the replies take
+        # ~2 ms at 57600 baud), then MO=0 alone with the retries where it did not come back clean
+        problems, off = stop_both(self.s.drives, quiet_s=QUIET_S, timeout_s=SHUTDOWN_FIRST_REPLY_S)
+        motors_off = all_off(off)
         for d in self.s.drives:
             if not d.echo:
                 try:

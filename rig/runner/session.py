@@ -29,6 +29,25 @@ class RigSession:
     guard: Any = None  # rig.runner.guard.Guard on hardware: stops the drives if this process dies
     _closed: bool = False
 
+    def tare_at_rest(self, seconds: float, target):
+        """What ``rig tare`` does: motors off, the untared wrench averaged over ``seconds`` with the set-up at
+        rest, the tare (mean + noise floor) saved to ``target``; returns the ``drivers.fsm.Tare``.
+        SessionError when this rig has no force sensor; DaqError when the DAQ fails."""
+        from drivers.fsm import FsmReader, load_calibration, measure_tare, save_tare
+
+        if self.daq is None:
+            raise SessionError("this rig has no force sensor to tare (fsm.source is none or the simulator has no DAQ)")
+        for d in self.drives:
+            d.motor_off()
+        cal = load_calibration(self.config.fsm.calibration)
+        self.daq.start()
+        try:
+            tare = measure_tare(FsmReader(self.daq, cal), seconds, calibration=cal)
+        finally:
+            self.daq.stop()
+        save_tare(tare, target)
+        return tare
+
     def close(self) -> list[str]:
         """Close ports, DAQ and simulator (idempotent). Does not move motors: the runner stops them first."""
         problems: list[str] = []

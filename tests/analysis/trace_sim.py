@@ -48,21 +48,11 @@ def record(out_dir: Path, effects: list[dict] | None = None, *, realistic: bool 
 
 def _measure_tare(rig, target: Path, seconds: float = 0.5) -> Path:
     """What ``rig tare`` does, on this rig: motors off, average the untared wrench, save the tare file."""
-    from drivers.fsm import FsmReader, load_calibration, measure_tare, save_tare
     from rig.runner.session import open_session
 
     session = open_session(rig)
     try:
-        for d in session.drives:
-            d.motor_off()
-        cal = load_calibration(rig.fsm.calibration)
-        reader = FsmReader(session.daq, cal)
-        session.daq.start()
-        try:
-            t = measure_tare(reader, seconds, calibration=cal)
-        finally:
-            session.daq.stop()
-        save_tare(t, target)
+        session.tare_at_rest(seconds, target)
     finally:
         session.close()
     return target
