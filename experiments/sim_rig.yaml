@@ -1,13 +1,22 @@
 # The built-in simulated rig: two simulated Whistle drives in-process, the simulated DAQ, realistic
 # imperfections (drive clocks 20 ppm apart, serial latency jitter, small Coulomb friction, noise).
+# Gains: KP[2]/KI[2]/KP[3] = 100/300/1600 on both drives, within what `rig tune` finds on this rig (80-186 /
+# 210-390 / 1600-1776) and the set that holds the phase within 0.05° at 7 Hz (docs/tuning.md, docs/benchmarks.md);
+# the report's App. 7.2 set is 150/100/500 (the default when a rig file gives no gains).
 backend: sim
 drives:
   - name: drive1
     port: elmosim://auto/drive1
     baud: 57600
+    gains:  # see docs/tuning.md ("Gains of the simulated rig"); FF[1] = 10, FF[2] = 1, GS[2] = 2 as App. 7.2
+      KP: {2: 100, 3: 1600}
+      KI: {2: 300}
   - name: drive2
     port: elmosim://auto/drive2
     baud: 57600
+    gains:  # see docs/tuning.md ("Gains of the simulated rig"); FF[1] = 10, FF[2] = 1, GS[2] = 2 as App. 7.2
+      KP: {2: 100, 3: 1600}
+      KI: {2: 300}
 fsm:
   source: sim
   rate_hz: 5000

@@ -46,23 +46,54 @@ class PhaseEstimator:
     ``alpha`` weighs each new measurement (0.03: noise reduced about 8×, unknown changes followed with a
     time constant of ~33 samples); ``beta`` follows a constant drift (two crystals tens of ppm apart).
     ``lag_s`` models how the drive applies a new jog speed (its SF smoothing) as a first-order lag.
+
+    Outlier gate (``gate_sigmas``; None = off): a measurement whose innovation exceeds
+    max(``gate_min_deg``, ``gate_sigmas``·σ) is not used (the estimate runs on the prediction), σ being a
+    running RMS of the innovations (``innovation_gate``). A position a drive reports can be one loop sample
+    newer or older than the host assumes when its query falls within a few µs of the sample instant: the
+    raw phase is then off by speed × loop period (0.63° at 7 Hz) — a few such samples a second moved the
+    estimate, and the lock with it, by ~0.02° each. ``max_rejects`` rejections in a row accept the next
+    one: a real jump of the phase (a jam, a fault) still reaches the estimate within a few samples.
     """
 
-    def __init__(self, alpha: float = 0.03, beta: float | None = None, lag_s: float = 0.025) -> None:
+    def __init__(self, alpha: float = 0.03, beta: float | None = None, lag_s: float = 0.025,
+                 gate_sigmas: float | None = 4.0, gate_min_deg: float = 0.03, max_rejects: int = 3,
+                 sigma_memory: float = 0.02, sigma0_deg: float = 0.5) -> None:
         if not 0 < alpha <= 1:
             raise ValueError(f"estimator alpha must be in (0, 1], got {alpha}")
+        if gate_sigmas is not None and not gate_sigmas > 0:
+            raise ValueError(f"estimator gate_sigmas must be > 0 (or None: no gate), got {gate_sigmas}")
+        if not 0 < sigma_memory <= 1:
+            raise ValueError(f"estimator sigma_memory must be in (0, 1], got {sigma_memory}")
+        if max_rejects < 0:
+            raise ValueError(f"estimator max_rejects must be >= 0, got {max_rejects}")
         self.alpha = alpha
         self.beta = beta if beta is not None else alpha * alpha / (2.0 - alpha)
         self.lag_s = lag_s
+        self.gate_sigmas = gate_sigmas
+        self.gate_min_deg = gate_min_deg
+        self.max_rejects = max_rejects
+        self.sigma_memory = sigma_memory
+        self.sigma0_deg = sigma0_deg
         self.phase_deg: float | None = None
         self.drift_deg_s = 0.0
         self._u_eff = 0.0
         self._t: float | None = None
+        self._var = sigma0_deg ** 2
+        self._rejects = 0
+        self.n_rejected = 0  # measurements left out by the gate (diagnostic)
 
     def reset(self) -> None:
         self.phase_deg = None
         self.drift_deg_s = 0.0
         self._t = None
+        self._var = self.sigma0_deg ** 2
+        self._rejects = 0
+
+    @property
+    def sigma_deg(self) -> float:
+        """Running RMS of the (gate-clipped) innovations, degrees."""
+        return math.sqrt(self._var)
 
     def update(self, t_ns: float, measured_deg: float, commanded_rate_deg_s: float, adapt_drift: bool = True) -> float:
         """Add a measurement at ``t_ns``; ``commanded_rate_deg_s`` = (speed1 − speed2) commanded since the
@@ -84,10 +115,33 @@ class PhaseEstimator:
             u = commanded_rate_deg_s
         pred = self.phase_deg + (u + self.drift_deg_s) * dt
         r = wrap_deg(measured_deg - pred)
+        if self.gate_sigmas is not None:
+            accept, self._var, self._rejects = innovation_gate(
+                r, self._var, self._rejects, self.gate_sigmas, self.gate_min_deg, self.max_rejects, self.sigma_memory)
+            if not accept:
+                self.n_rejected += 1
+                self.phase_deg = pred
+                return pred
         self.phase_deg = pred + self.alpha * r
         if dt > 0 and adapt_drift:
             self.drift_deg_s += self.beta * r / dt
         return self.phase_deg
+
+
+def innovation_gate(r_deg: float, var_deg2: float, rejects: int, sigmas: float, min_deg: float, max_rejects: int,
+                    memory: float) -> tuple[bool, float, int]:
+    """One step of the estimator's outlier gate (pure). Returns (accept, new variance, new rejection count).
+
+    The gate is g = max(``min_deg``, ``sigmas``·√var); |r| ≤ g is accepted, and so is any r after
+    ``max_rejects`` rejections in a row. The variance follows the innovations clipped to ±g
+    (var += ``memory``·(min(r², g²) − var)), so single outliers do not widen the gate while a lasting rise of
+    the noise does, by a factor of up to (1 + ``memory``·(sigmas² − 1)) per sample."""
+    g = max(min_deg, sigmas * math.sqrt(var_deg2))
+    rc2 = min(r_deg * r_deg, g * g)
+    var_deg2 += memory * (rc2 - var_deg2)
+    if abs(r_deg) <= g or rejects >= max_rejects:
+        return True, var_deg2, 0
+    return False, var_deg2, rejects + 1
 
 
 class PhaseTrajectory:
@@ -130,7 +184,14 @@ class PhaseTrajectory:
 
 @dataclass
 class PhaseLockGains:
-    """Speed trim of crank 2 = −(err/tau + ki·∫err), err in counts; clamped to a fraction of the jog speed."""
+    """Speed trim of crank 2 = −(err/tau + ki·∫err), err in counts; clamped to a fraction of the jog speed.
+
+    The phase integrates the trim, so the loop crosses over near 1/tau (6.7 rad/s); the PI zero sits at
+    ki·tau = 0.15 rad/s. The integral carries the two crystals' skew (20 ppm ≈ 5 counts/s at 7 Hz; P alone
+    would leave 5·tau = 0.75 counts), slowly (time constant 1/(ki·tau) = 6.7 s): a −0.002…−0.006° mean at 7 Hz.
+    A larger ki removes it faster (bench/phase_accuracy.py, 10 s at 7 Hz: ki = 10 gave 0.031° max, +0.001° mean,
+    against 0.038°, −0.006° with ki = 1) but winds up on an unplanned 2.5° jump (0.29° left after 0.5 s with
+    ki = 9, against 0.043° with ki = 1: tests/runner/test_clockmap_phase.py), so the default stays."""
 
     tau_s: float = 0.15
     ki_per_s2: float = 1.0

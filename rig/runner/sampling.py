@@ -8,8 +8,13 @@ other.
 
 ``SamplePhase`` finds φ from the telemetry itself: with the wrong φ the positions, placed at their assumed
 sample instants, scatter around a straight line by up to one period × speed; with the right φ they lie on
-it to within one count. A grid search over φ minimises the scatter of short piecewise-linear fits (which
-absorb speed changes), using only samples taken while the crank turns fast enough to tell.
+it to within one count. A grid search over φ minimises the scatter of short piecewise-quadratic fits (which
+absorb speed changes and a constant acceleration, so φ is found during the frequency ramp: with straight
+pieces the ramp's curvature — ½·a·t² ≈ 600 counts over a 16-sample piece at 8 Hz/s — hid the 60-count effect
+until the ramp's samples had left the window, ~3.5 s after the ramp), using only samples taken while the crank
+turns fast enough to tell. Until φ is found and the window is full the fit is repeated every ``chunk``
+samples, then every ``refit_every``; the best phase is then refined to the middle of the interval that fits
+best (a grid 10× finer: at 7 Hz the coarse 2.5-µs grid alone is worth 0.006° of phase).
 """
 
 from __future__ import annotations
@@ -47,7 +52,10 @@ class SamplePhase:
         self._tm.append(float(tm_query_us))
         self._px.append(int(px_counts))
         self._since += 1
-        if self._since >= self.refit_every and len(self._tm) >= 4 * self.chunk:
+        # while the window fills (and until φ is found), refit every piece: the first estimates rest on few
+        # samples and the crank still speeds up (more counts per period: a sharper minimum)
+        every = self.chunk if self.phase_us is None or len(self._tm) < (self._tm.maxlen or 0) else self.refit_every
+        if self._since >= every and len(self._tm) >= 4 * self.chunk:
             self._since = 0
             self._fit()
 
@@ -55,19 +63,51 @@ class SamplePhase:
         n = (len(self._tm) // self.chunk) * self.chunk
         tm = np.asarray(self._tm, dtype=np.float64)[-n:]
         px = np.asarray(self._px, dtype=np.float64)[-n:]
-        # candidate sample instants for every phase on the grid: (G, n)
-        s = tm[None, :] - np.mod(tm[None, :] - self._grid[:, None], self.period_us)
-        s = s.reshape(len(self._grid), -1, self.chunk)
-        y = px.reshape(-1, self.chunk)[None, :, :]
-        s = s - s.mean(axis=2, keepdims=True)
-        yc = y - y.mean(axis=2, keepdims=True)
-        sxx = (s * s).sum(axis=2)
-        sxy = (s * yc).sum(axis=2)
-        syy = (yc * yc).sum(axis=2)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rss = np.where(sxx > 0, syy - sxy**2 / sxx, np.inf).sum(axis=1)
+        rss = chunk_rss(tm, px, self._grid, self.period_us, self.chunk)
         best = int(np.argmin(rss))
         med = float(np.median(rss))
         self.contrast = med / rss[best] if rss[best] > 0 else float("inf")
         if self.contrast > 2.0:  # only trust a clear minimum
-            self.phase_us = float(self._grid[best])
+            self.phase_us = self._refine(tm, px, float(self._grid[best]))
+
+    def _refine(self, tm: np.ndarray, px: np.ndarray, coarse_us: float) -> float:
+        """The middle of the interval of phases that fit best, on a grid 10× finer around the coarse minimum.
+
+        The scatter changes only where φ crosses a query's residue (which sample that query is assigned), so
+        the best phases form a plateau between two residues; a coarse grid point is anywhere on or near it.
+        Its middle is the estimate least likely to assign a query near either edge to the wrong sample."""
+        step = float(self._grid[1] - self._grid[0]) if len(self._grid) > 1 else self.period_us
+        fine = coarse_us + np.linspace(-step, step, 21)
+        rss = chunk_rss(tm, px, np.mod(fine, self.period_us), self.period_us, self.chunk)
+        best = int(np.argmin(rss))
+        tol = 1e-9 * max(1.0, abs(float(rss[best])))
+        lo = hi = best
+        while lo > 0 and rss[lo - 1] <= rss[best] + tol:
+            lo -= 1
+        while hi < len(fine) - 1 and rss[hi + 1] <= rss[best] + tol:
+            hi += 1
+        return float(0.5 * (fine[lo] + fine[hi])) % self.period_us
+
+
+def chunk_rss(tm_us: np.ndarray, px: np.ndarray, grid_us: np.ndarray, period_us: float, chunk: int) -> np.ndarray:
+    """For each candidate sample phase in ``grid_us``: the residual sum of squares of quadratic fits of PX over
+    the assumed sample instants, piece by piece (``chunk`` consecutive samples; ``len(tm_us)`` a multiple of it).
+
+    The quadratic is fitted on orthogonal polynomials of the centred instants (1, s, s² less its projections),
+    so each piece costs a few sums: rss = Σy² − (Σ s·y)²/Σ s² − (Σ q·y)²/Σ q², all centred."""
+    s = tm_us[None, :] - np.mod(tm_us[None, :] - grid_us[:, None], period_us)  # (G, n) sample instants
+    s = s.reshape(len(grid_us), -1, chunk)
+    s = s - s.mean(axis=2, keepdims=True)
+    y = px.reshape(-1, chunk)[None, :, :]
+    yc = y - y.mean(axis=2, keepdims=True)
+    sxx = (s * s).sum(axis=2)
+    q = s * s
+    q = q - q.mean(axis=2, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = q - ((q * s).sum(axis=2) / sxx)[:, :, None] * s
+        qq = (q * q).sum(axis=2)
+        sxy = (s * yc).sum(axis=2)
+        qy = (q * yc).sum(axis=2)
+        syy = (yc * yc).sum(axis=2)
+        rss = np.where((sxx > 0) & (qq > 0), syy - sxy**2 / sxx - qy**2 / qq, np.inf)
+    return rss.sum(axis=1)

@@ -41,7 +41,7 @@ def test_tune_one_axis_writes_a_usable_gains_file(tmp_path):
     (tmp_path / "rig.yaml").write_text(rig_text)
     cfg = load_rig(tmp_path / "rig.yaml")
     assert cfg.drives[0].gains.KP == {2: ax["KP2"], 3: ax["KP3"]} and cfg.drives[0].gains.KI == {2: ax["KI2"]}
-    assert cfg.drives[1].gains.KP == {2: 150.0, 3: 500.0}
+    assert cfg.drives[1].gains == load_rig(experiment_file("sim_rig.yaml")).drives[1].gains
 
 
 def _error_line(res) -> str:
