@@ -35,11 +35,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=41667.0)
+    ap.add_argument("--sim-tree", metavar="DIR", help="run the simulated rig from this source tree (e.g. an exported "
+                    "commit), so that the runner is measured against a fixed simulator")
     ap.add_argument("--profile", metavar="FILE", help="cProfile every thread of the runner into FILE (pstats)")
     args = ap.parse_args()
     profiles = _profile_threads() if args.profile else None
     proc = subprocess.Popen([sys.executable, "-m", "rig", "sim", "serve", "--drives", "2", "--baud", "57600",
-                             "--daq-rate", str(args.rate)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--daq-rate", str(args.rate)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            **_sim_tree(args.sim_tree))
     try:
         info = json.loads(proc.stdout.readline())
         rig = parse_rig({
@@ -65,6 +68,8 @@ def main() -> None:
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=10)
+    if not out.exists():
+        sys.exit(f"the run recorded nothing: {result.exit_reason}\nsimulator's stderr:\n{proc.stderr.read()[-3000:]}")
     topics = read_topics(out)
     t = topics["/fsm/volts"]["t_ns"].astype(np.int64)
     dt = np.diff(t)
@@ -92,6 +97,13 @@ def main() -> None:
             st.add(p)
         st.dump_stats(args.profile)
         print(f"profile of {len(profiles)} threads: {args.profile}")
+
+
+def _sim_tree(tree: str | None) -> dict:
+    """Popen arguments that run the simulator from ``tree`` instead of this checkout."""
+    if not tree:
+        return {}
+    return {"cwd": tree, "env": {**os.environ, "PYTHONPATH": str(Path(tree).resolve())}}
 
 
 def _profile_threads() -> list:

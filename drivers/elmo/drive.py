@@ -51,11 +51,19 @@ SEMIQ_GRACE_BYTES = 3
 # Paced reading (quick-command lines): the first read waits for this share of the last same-shaped line's time.
 PACE_FRACTION = 0.6
 # paced reading after a partial reply: sleep until this many byte times before the line's expected end (the
-# bytes of the last line of that shape) instead of waking per chunk. None: off. Measured: ~2 points less CPU on
-# bench/recording_chain.py (half the wakeups), but under 1e-3 line noise (tests/runner/test_runner_noise.py,
-# virtual clock) the true phase error's max grew in every comparison: 0.07 -> 0.11..0.42 deg (seed 0, margins
-# 0..6), 0.08 -> 0.35 (seed 2), 0.77 -> 2.28 (seed 3) — not understood yet, so off
-PACE_MARGIN_BYTES: int | None = None
+# bytes of the last line of that shape) instead of waking per chunk. None: off. Half the wakeups of the recording
+# chain (bench/recording_chain.py). Session 2 saw the true phase error under 1e-3 line noise grow with it: that
+# comparison took a fixed window that reached 0.24-0.31 s into the ramp-down, where nothing holds the phase
+# (re-measured on that window: 0.073 off vs 0.11..0.42 deg on, seed 0 — the figures then). Over the dwell
+# itself (tests/runner/test_runner_noise.py's window, 10 seeds, same simulator): last 1.2 s max 0.058 on vs
+# 0.092 off (mean), RMS 0.023 vs 0.038; on the issue-5 simulator 0.038 vs 0.036 / 0.017 vs 0.016 — no worse
+PACE_MARGIN_BYTES: int | None = 2
+# paced reading on a virtual clock: after the margin's wake, once more to the expected end (a read there returns
+# per byte; on a real port select wakes with the bytes). Off: 16 % fewer reads in-process, but its phase-under-
+# noise figures were not shown to be no worse (10 seeds: last-1.2 s RMS 0.040 vs 0.038 deg off)
+PACE_TO_END_VIRTUAL = False
+# Lines whose encoding is kept (bytes, shape, commands as bytes): a tick's few shapes; JV lines differ by value
+LINE_CACHE_SIZE = 64
 # Registers whose value is text; every other query answers a number (anything else is a garbled reply).
 TEXT_REGISTERS = frozenset({"VR"})
 # Error codes a corrupted byte can cause in a well-formed query: retried for idempotent lines only.
@@ -183,6 +191,7 @@ class ElmoDrive:
         self._closed = False
         self._reply_ns: dict[str, int] = {}  # paced reading: how long the last line of each shape took
         self._reply_len: dict[str, int] = {}  # paced reading: how many bytes its replies were
+        self._lines: dict[str, tuple[bytes, str, tuple[bytes, ...]]] = {}  # line text -> (bytes, shape, encoded)
         baud = getattr(port, "baudrate", None) or baudrate
         self._byte_time_s = 10.0 / float(baud)
         # reads block at most this long so that the overall deadline is kept closely
@@ -241,7 +250,16 @@ class ElmoDrive:
     def _send(self, commands: Sequence[Command], quiet_s: float | None = None,
               timeout_s: float | None = None) -> "_InFlight":
         texts = [c.text for c in commands]
-        line = encode_line(commands)
+        key = "".join(texts)
+        cached = self._lines.get(key)
+        if cached is None:
+            if len(self._lines) >= LINE_CACHE_SIZE:  # lines with a new JV value each: keep it bounded
+                self._lines.clear()
+            cached = self._lines[key] = (
+                encode_line(commands),
+                "".join(c.mnemonic + ("=" if c.value is not None else ";") for c in commands),
+                tuple(t.encode("latin-1") for t in texts))
+        line, shape_key, encoded = cached
         port = self.port
         try:
             fd = self._posix_fd()
@@ -263,11 +281,11 @@ class ElmoDrive:
         self.stats.bytes_written += len(line)
         wake_ns = shape = None
         if quiet_s is not None:
-            shape = "".join(c.mnemonic + ("=" if c.value is not None else ";") for c in commands)
+            shape = shape_key
             last = self._reply_ns.get(shape)
             if last is not None:
                 wake_ns = t_write + int(PACE_FRACTION * last)
-        return _InFlight(ReplyParser(texts, echo=self.echo), "".join(texts), t_write,
+        return _InFlight(ReplyParser(texts, echo=self.echo, encoded=encoded), key, t_write,
                          t_write + int((self.timeout_s if timeout_s is None else timeout_s) * 1e9),
                          quiet_ns=None if quiet_s is None else int(quiet_s * 1e9), wake_ns=wake_ns, shape=shape)
 
@@ -278,9 +296,13 @@ class ElmoDrive:
         if f.wake_ns is not None and clock.now_ns() < f.wake_ns:
             clock.sleep_until_ns(f.wake_ns)
         # paced reading, after a part of the replies: sleep while most of the rest is on the line (the last
-        # line of this shape had `expect` bytes; wake PACE_MARGIN_BYTES early) instead of once per chunk
+        # line of this shape had `expect` bytes; wake PACE_MARGIN_BYTES early) instead of once per chunk; on a
+        # virtual clock, if the margin's bytes are still to come, once more until the expected end (there a read
+        # returns as soon as the bytes it asks for, at least one, have arrived: once per byte)
         expect = (self._reply_len.get(f.shape) if f.shape is not None and PACE_MARGIN_BYTES is not None
                   else None)
+        end_ns = None  # paced reading: when the rest is expected in full
+        virtual = PACE_TO_END_VIRTUAL and getattr(clock, "virtual", False)
         fd = self._posix_fd()
         read_timeout = self.port.timeout
         while not parser.done:
@@ -301,11 +323,23 @@ class ElmoDrive:
                     raise ElmoProtocolError(str(exc), command_text, bytes(received), self.name) from None
                 if f.quiet_ns is not None:
                     t_last = clock.now_ns()
-                    if expect is not None:
-                        rest = expect - len(received) - PACE_MARGIN_BYTES
+                    if end_ns is not None:
+                        # the margin's bytes were still on their way: once more, to the line's expected end
+                        # (virtual clock only: there a read returns per byte; a real port's select wakes when
+                        # they arrive, as soon as a timer would and without being late for a shorter reply)
+                        if virtual and not parser.done and t_last < end_ns:
+                            clock.sleep_until_ns(end_ns)
+                        end_ns = None  # then every chunk as it comes
+                    elif expect is not None:
+                        rest = expect - len(received)
                         if rest > 0 and not parser.done:
-                            clock.sleep_until_ns(t_last + int(rest * self._byte_time_s * 1e9))
-                        expect = None  # once per line: then every chunk as it comes
+                            end_ns = t_last + int(rest * self._byte_time_s * 1e9)
+                            if rest > PACE_MARGIN_BYTES:
+                                clock.sleep_until_ns(end_ns - int(PACE_MARGIN_BYTES * self._byte_time_s * 1e9))
+                            elif virtual:  # only the margin's bytes left: straight to the expected end
+                                clock.sleep_until_ns(end_ns)
+                                end_ns = None
+                        expect = None  # once per line
             else:
                 now = clock.now_ns()
                 if now >= f.deadline_ns:

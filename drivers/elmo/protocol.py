@@ -169,9 +169,10 @@ class ReplyParser:
     (echo mismatch, bytes outside 0..127, more data than expected).
     """
 
-    def __init__(self, commands: Sequence[str], echo: bool = True) -> None:
+    def __init__(self, commands: Sequence[str], echo: bool = True, encoded: Sequence[bytes] | None = None) -> None:
         self.commands = list(commands)
-        self._cmd_bytes = [c.encode("latin-1") for c in self.commands]
+        # ``encoded``: the commands as bytes, if the caller has them already (the driver caches a line's)
+        self._cmd_bytes = encoded if encoded is not None else [c.encode("latin-1") for c in self.commands]
         self.echo = echo
         self.replies: list[Reply] = []
         self._buf = bytearray()
@@ -211,6 +212,9 @@ class ReplyParser:
         self._feed_fast(bytes(data))
 
     def _feed_fast(self, data: bytes) -> None:
+        if not self.echo:
+            self._feed_values(data)
+            return
         i, n = 0, len(data)
         cmds = self._cmd_bytes
         while i < n:
@@ -245,6 +249,43 @@ class ReplyParser:
                 raise ProtocolViolation(f"reply value longer than {MAX_VALUE_BYTES} bytes without ';'")
             self._finish_value()
             i = j + 1
+
+    def _feed_values(self, data: bytes) -> None:
+        """Echo off, plain ASCII without '?', CR or LF: the values are the pieces between the ';' — one split
+        for the whole chunk (a tick's replies arrive in one or two chunks). More pieces than replies still to
+        come: byte by byte, which raises the exact error."""
+        parts = data.split(b";")
+        tail = parts.pop()  # after the last ';': the start of a value still to come
+        commands, replies = self.commands, self.replies
+        i = self._i
+        if len(parts) > len(commands) - i:
+            for b in data:
+                self._feed_byte(b)
+            return
+        if parts:
+            if self._value:  # the first piece ends a value begun in an earlier chunk
+                parts[0] = bytes(self._value) + parts[0]
+                self._value.clear()
+                if parts[0].endswith(b"?"):  # cannot be: '?' goes byte by byte; kept exact all the same
+                    self._value += parts[0]
+                    self._finish_value()
+                    i = self._i
+                    parts = parts[1:]
+            for p in parts:
+                if len(p) > MAX_VALUE_BYTES:
+                    raise ProtocolViolation(f"reply value longer than {MAX_VALUE_BYTES} bytes without ';'")
+                replies.append(Reply(commands[i], p.decode("ascii"), False, None))
+                i += 1
+            self._i = i
+            if i >= len(commands):
+                self.pending_semiq = self.last_may_be_error()
+                for b in tail:
+                    self._feed_byte(b)  # bytes after the last reply: the exact error (or a semiq '?')
+                return
+        if tail:
+            self._value += tail
+            if len(self._value) > MAX_VALUE_BYTES:
+                raise ProtocolViolation(f"reply value longer than {MAX_VALUE_BYTES} bytes without ';'")
 
     def _feed_byte(self, b: int) -> None:
         if b > 127:

@@ -212,15 +212,22 @@ class FastMcapWriter:
         if len(self._buf) >= self._chunk_size:
             self.finalize_chunk()
 
-    def add_records(self, channel_id: int, records: np.ndarray) -> None:
-        """A block of messages: ``records`` has :func:`record_dtype` with ``log_time`` and ``data`` set;
-        this sets the opcode, length, channel, sequence and publish_time (= log_time)."""
-        n = len(records)
-        if n == 0:
-            return
+    def record_template(self, channel_id: int, records: np.ndarray) -> None:
+        """Set the fields that every message of ``channel_id`` shares (opcode, length, channel) in ``records``:
+        a template that :meth:`add_records` with ``header_set=True`` takes copies of."""
         records["op"] = Opcode.MESSAGE
         records["length"] = records.dtype.itemsize - 9
         records["channel"] = channel_id
+
+    def add_records(self, channel_id: int, records: np.ndarray, header_set: bool = False) -> None:
+        """A block of messages: ``records`` has :func:`record_dtype` with ``log_time`` and ``data`` set;
+        this sets the opcode, length, channel (unless ``header_set``: copied from a :meth:`record_template`),
+        sequence and publish_time (= log_time)."""
+        n = len(records)
+        if n == 0:
+            return
+        if not header_set:
+            self.record_template(channel_id, records)
         seq0 = self._seq[channel_id]
         records["sequence"] = (np.arange(seq0, seq0 + n, dtype=np.uint64) & 0xFFFFFFFF).astype(np.uint32)
         self._seq[channel_id] = (seq0 + n) & 0xFFFFFFFF

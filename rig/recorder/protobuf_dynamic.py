@@ -194,10 +194,13 @@ class ProtoLayout:
                 f"expected exactly {list(self.field_names)}"
             )
 
-    def fill(self, out: np.ndarray, topic: str, n: int, columns: Mapping[str, np.ndarray]) -> None:
-        """Write tags and ``columns`` (each length ``n``) into ``out`` (a view with ``payload_dtype``)."""
-        self.check_fields(topic, list(columns))
-        out[...] = self.tag_template[0]
+    def fill(self, out: np.ndarray, topic: str, n: int, columns: Mapping[str, np.ndarray], tags: bool = True) -> None:
+        """Write tags and ``columns`` (each length ``n``) into ``out`` (a view with ``payload_dtype``).
+        ``tags=False``: ``out`` holds the tags already (copied from a template), only the values are written."""
+        if columns.keys() != self._field_set:
+            self.check_fields(topic, list(columns))
+        if tags:
+            out[...] = self.tag_template[0]
         for f in self.fields:
             col = np.asarray(columns[f.name])
             if col.ndim == 0:

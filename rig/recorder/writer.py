@@ -139,6 +139,7 @@ class RunRecorder:
         self._failed: BaseException | None = None
         self._json: dict[str, tuple[int, dict]] = {}
         self._proto: dict[str, tuple[int, ProtoLayout]] = {}
+        self._templates: dict[int, np.ndarray] = {}  # channel id -> records with the constant bytes set
         self._schema_ids: dict[tuple[str, str], int] = {}
         meta = encode_metadata(metadata)  # validate before creating a file
 
@@ -304,13 +305,26 @@ class RunRecorder:
             cols = {n: fields[n] for n in fields.dtype.names}
         else:
             cols = dict(fields)
-        rec = np.empty(t.size, dtype=record_dtype(layout.payload_dtype))
-        layout.fill(rec["data"], topic, t.size, cols)
+        rec = self._records_from_template(channel_id, layout, t.size)
+        layout.fill(rec["data"], topic, t.size, cols, tags=False)
         rec["log_time"] = t
         with self._lock:
             self._check_open()
-            self._guard(self._w.add_records, channel_id, rec)
+            self._guard(self._w.add_records, channel_id, rec, True)
             self._maybe_flush()
+
+    def _records_from_template(self, channel_id: int, layout: ProtoLayout, n: int) -> np.ndarray:
+        """``n`` records of ``channel_id`` with their constant bytes (opcode, length, channel, field tags) set:
+        one copy of a cached template instead of a strided write per constant field."""
+        dt = record_dtype(layout.payload_dtype)
+        tmpl = self._templates.get(channel_id)
+        if tmpl is None or tmpl.size < n * dt.itemsize:
+            recs = np.empty(max(n, 4096), dtype=dt)
+            recs["data"] = layout.tag_template[0]
+            self._w.record_template(channel_id, recs)
+            tmpl = self._templates[channel_id] = recs.view(np.uint8)
+        # copied as plain bytes (a memcpy; a structured copy goes field by field)
+        return tmpl[:n * dt.itemsize].copy().view(dt)
 
     def write_fsm(self, t_ns: np.ndarray, volts: np.ndarray | None = None, wrench: np.ndarray | None = None) -> None:
         """A block of force-sensor samples: ``volts`` and/or ``wrench`` shaped (6, n) (channel-major, like

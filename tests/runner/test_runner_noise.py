@@ -36,7 +36,7 @@ def _begun_and_taken(log) -> tuple[list[int], list[int]]:
     return begun, taken
 
 
-@pytest.mark.parametrize("seed", [0, 3])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
 def test_run_at_1e3_corrupted_bytes_stays_phase_locked_and_never_begins_a_garbled_jv(tmp_path, seed):
     runner, session = make(tmp_path, CAMP, fsm=False, seed=seed)
     rt = session.sim.runtime
