@@ -3,7 +3,8 @@ coupled plant (rig.model), the simulated DAQ at 5 kHz read in 50 ms blocks, and 
 
 Prints: (1) virtual-clock mode -- how many times faster than real time (target >= 10x) and the cost per loop
 step, from the process CPU time (``time.process_time``: robust on a shared machine; the wall-clock figure is
-printed too); (2) wall-clock mode -- how far the simulation lags behind real time (target < 1 ms) right after
+printed too), and a breakdown (core alone, + DAQ, + truth; and the general per-step path for comparison);
+(2) wall-clock mode -- how far the simulation lags behind real time (target < 1 ms) right after
 each 50 ms DAQ block is read (median and max over 100 blocks by default), and the CPU share the simulation
 takes while it keeps real time.
 
@@ -57,6 +58,38 @@ def virtual(sim_s: float) -> None:
           f"               (wall clock {wall:.2f} s = {sim_s / wall:.1f} x; differs from CPU on a loaded machine)")
 
 
+def breakdown(sim_s: float) -> None:
+    """CPU per loop step of the parts: the core alone (both servos + coupled plant, ``advance_to`` with nobody
+    reading the plant), + the DAQ reading 50 ms blocks, + the ground truth; the last also on the general
+    per-step path (``Servo.step`` x 2 + ``CoupledPlant.step``: what the fused batch runner replaces)."""
+    def one(daq: bool, truth: bool, general: bool = False) -> float:
+        with tempfile.TemporaryDirectory() as tmp:
+            rig = make(VirtualClock(), os.path.join(tmp, "t.npz") if truth else None)
+            if general:
+                rig.runtime._batch_tried = True  # no batch runner
+            rt = rig.runtime
+            src = rig.daq_source() if daq else None
+            if src is not None:
+                src.start()
+                src.read_block(250)
+            else:
+                rt.advance_to(rt.t_ns + 50_000_000)
+            c0, s0 = time.process_time(), rt.steps
+            for _ in range(int(sim_s / 0.05)):
+                if src is not None:
+                    src.read_block(250)
+                else:
+                    rt.advance_to(rt.t_ns + 50_000_000)
+            cpu, steps = time.process_time() - c0, rt.steps - s0
+            rig.close()
+        return cpu / steps * 1e6
+
+    core, daq, full, gen = one(False, False), one(True, False), one(True, True), one(True, True, general=True)
+    print(f"breakdown:     core (2 servos + coupled plant) {core:.1f} us/step, + DAQ 5 kHz {daq - core:.1f}, "
+          f"+ truth 1 kHz {full - daq:.1f} = {full:.1f} us/step\n"
+          f"               (general per-step path instead of the fused batch runner: {gen:.1f} us/step)")
+
+
 def wall(sim_s: float) -> None:
     rig = make(RealClock(), None)
     src = rig.daq_source()
@@ -84,6 +117,7 @@ def main() -> None:
     print(f"simulated rig: 2 drives (report program, 4 Hz) + coupled plant at 4 kHz + DAQ 5 kHz, "
           f"Python {sys.version.split()[0]}")
     virtual(sim_s)
+    breakdown(min(sim_s, 5.0))
     wall(min(sim_s, 5.0))
 
 

@@ -1,10 +1,11 @@
-"""Cost of the simulator's hot loop: two simulated Whistle drives + a RigidPlant (last line: the CoupledPlant)
+"""Cost of the simulator's hot loop: two simulated Whistle drives + a RigidPlant (last lines: the CoupledPlant)
 at the 4 kHz loop rate.
 
 Prints CPU microseconds per loop step (``time.process_time``; both drives + plant) and the speed-up over real
-time, for: both motors
-off, both running the report's program at 4 Hz (one far-ahead PA, one jog, SF=50), the same with the
-recorder running, and with one step hook (what DAQ sampling adds). Target: >= 10x real time (< 25 us/step).
+time, for: both motors off, both running the report's program at 4 Hz (one far-ahead PA, one jog, SF=50), the
+same with the recorder running, and with one step hook (what DAQ sampling adds); on the CoupledPlant with its
+fused batch runner (both servos + plant in one loop, ``CoupledPlant.batch_runner``) and without it.
+Target: >= 10x real time (< 25 us/step).
 
     python bench/sim_step.py [simulated_seconds]
 """
@@ -59,6 +60,9 @@ def main() -> None:
     measure("  + recorder running on both drives", build(True, recorder=True), min(sim_s, 4.0))
     measure("  + one step hook", build(True, hook=True), sim_s)
     measure("report program on the CoupledPlant (no DAQ)", build(True, coupled=True), sim_s)
+    rt = build(True, coupled=True)
+    rt._batch_tried = True  # no fused batch runner: Servo.step x 2 + CoupledPlant.step per step
+    measure("  the same on the general per-step path", rt, sim_s)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,11 @@ Speed: the model's one-crank-angle functions are tabulated once (:class:`PlantTa
 4 kHz step costs ~5 us instead of ~18 us; :meth:`CoupledPlant.wrench_of` evaluates the wrench table vectorised.
 The pins against the closed form are in tests/sim/test_plant_fast_paths.py.
 
+Batches: :meth:`CoupledPlant.batch_runner` gives the runtime one Python loop over both drives' servo loops
+(``sim_backends.whistle.servo.STEP_TEMPLATE``) and this Heun step (:data:`HEUN_SOURCE`), every state in local
+variables, generated once from those two source texts: ~10.5 us per 4 kHz step instead of ~16 us, bit-identical
+to ``Servo.step`` x 2 + :meth:`CoupledPlant.step` (tests/sim_core/test_batch_runner.py).
+
 ``crank_angle_rad(axis)`` is what the drive's motor encoder sees: the crank angle plus the gearbox play when a
 ``backlash`` effect is in force (else the crank angle itself); ``true_crank_angle_rad`` is the crank.
 """
@@ -109,6 +114,9 @@ class PlantTables:
         # vectorised path: (n, 4, q) so Horner works on contiguous (m, q) slices
         self._side_t = np.ascontiguousarray(np.transpose(side_c, (0, 2, 1)))  # (n, 4, 5)
         self._wrench_t = np.ascontiguousarray(np.transpose(wrench_c, (0, 2, 1)))  # (n, 4, 9)
+        # the wrench's: (4, 9, n), so a gathered block is (4, 9, m) with the m points contiguous (numpy's inner
+        # loop then runs over the points, not over 9 functions: ~3x faster for a DAQ pull's few hundred rows)
+        self._wrench_q = np.ascontiguousarray(np.transpose(wrench_c, (2, 1, 0)))
 
     @staticmethod
     def _horner(CubicSpline, x: np.ndarray, y: np.ndarray, h: float) -> np.ndarray:
@@ -141,11 +149,23 @@ class PlantTables:
         without aero loads, to ~1e-12 relative)."""
         phi = np.asarray(phi, dtype=float).reshape(-1, 2)
         n = phi.shape[0]
-        v = self._eval(self._wrench_t, phi)  # (2n, 9): [Fy, Fz, Mx] x [1, phi'', phi'^2], rows (row, side)
-        w = np.asarray(dphi, dtype=float).reshape(-1, 1)
-        dd = np.asarray(ddphi, dtype=float).reshape(-1, 1)
-        f = v[:, 0:3] + v[:, 3:6] * dd + v[:, 6:9] * (w * w)  # (2n, 3): Fy, Fz, Mx per row and side
-        return f.reshape(n, 6) @ self._mix
+        # Horner as in _eval (same operations per element), on the (4, 9, m) layout
+        xs = (phi.reshape(-1) - self.phi0) * self.inv_h
+        k = np.floor(xs)
+        t = xs - k
+        ki = k.astype(np.intp)
+        ki %= self.n
+        c = self._wrench_q.take(ki, axis=2)  # (4, 9, 2n)
+        v = c[3] * t
+        v += c[2]
+        v *= t
+        v += c[1]
+        v *= t
+        v += c[0]  # (9, 2n): [Fy, Fz, Mx] x [1, phi'', phi'^2], columns (row, side)
+        w = np.asarray(dphi, dtype=float).reshape(-1)
+        dd = np.asarray(ddphi, dtype=float).reshape(-1)
+        f = v[0:3] + v[3:6] * dd + v[6:9] * (w * w)  # (3, 2n): Fy, Fz, Mx per row and side
+        return f.T.reshape(n, 6) @ self._mix
 
 _tables_by_params: dict = {}
 _TABLES_KEEP = 8  # ~4.5 MB each
@@ -211,75 +231,69 @@ def make_tabulated_accelerations(model, tables: PlantTables | None = None):
     return accelerations
 
 
+def _lookup(phi: str, j: int) -> str:
+    return f"""x = ({phi} - phi0) * inv_h
+k = floor(x)
+t = x - k
+(c0, c1, c2, c3, d0, d1, d2, d3, m0, m1, m2, m3, h0, h1, h2, h3, g0, g1, g2, g3) = rows[k % n]
+psi{j} = c0 + t * (c1 + t * (c2 + t * c3))
+dpsi{j} = d0 + t * (d1 + t * (d2 + t * d3))
+M{j} = m0 + t * (m1 + t * (m2 + t * m3))
+dMh{j} = h0 + t * (h1 + t * (h2 + t * h3))
+qg{j} = g0 + t * (g1 + t * (g2 + t * g3))
+"""
+
+
+HEUN_SOURCE = (
+    "u1 = kti * i1 + q1\n"
+    "u2 = kti * i2 + q2\n"
+    # slope at the start state
+    + _lookup("p1", 1) + _lookup("p2", 2)
+    + "f = kt * (psi1 - psi2 - poff) + dtp * (dpsi1 * w1 - dpsi2 * w2)\n"
+    "a1 = (u1 - f * dpsi1 - dMh1 * w1 * w1 + qg1 - dd * w1) / M1\n"
+    "a2 = (u2 + f * dpsi2 - dMh2 * w2 * w2 + qg2 - dd * w2) / M2\n"
+    # predictor (Euler) and the slope there
+    "v1 = w1 + a1 * hdt\n"
+    "v2 = w2 + a2 * hdt\n"
+    + _lookup("p1 + w1 * hdt", 1) + _lookup("p2 + w2 * hdt", 2)
+    + "f = kt * (psi1 - psi2 - poff) + dtp * (dpsi1 * v1 - dpsi2 * v2)\n"
+    "b1 = (u1 - f * dpsi1 - dMh1 * v1 * v1 + qg1 - dd * v1) / M1\n"
+    "b2 = (u2 + f * dpsi2 - dMh2 * v2 * v2 + qg2 - dd * v2) / M2\n"
+    "h = 0.5 * hdt\n"
+    "np1 = p1 + h * (w1 + v1)\n"
+    "np2 = p2 + h * (w2 + v2)\n"
+    "nw1 = w1 + h * (a1 + b1)\n"
+    "nw2 = w2 + h * (a2 + b2)\n"
+)
+"""One Heun step of the plant on the angle tables, as source text: from ``p1, p2, w1, w2, i1, i2, q1, q2`` and
+``hdt`` (the step, s) to the start accelerations ``a1, a2`` and the new state ``np1, np2, nw1, nw2``; needs the
+names of :func:`heun_namespace`. :func:`make_heun_step` makes it a function; the batch runner inlines it."""
+
+
+def heun_namespace(model, tables: PlantTables | None = None) -> dict:
+    """The constants :data:`HEUN_SOURCE` reads: the tables' rows and grid, the model's coefficients."""
+    tab = tables or plant_tables(model)
+    return dict(rows=tab.side_rows, n=tab.n, inv_h=tab.inv_h, phi0=tab.phi0, kti=float(model.torque_per_amp),
+                kt=float(model.kt), dtp=float(model.dt), dd=float(model.d), poff=float(model.geometry.pin_offset),
+                floor=math.floor)
+
+
 def make_heun_step(model, tables: PlantTables | None = None):
     """One fused Heun (explicit trapezoid, RK2) step of the plant on the angle tables.
 
     ``f(phi1, phi2, w1, w2, i1_a, i2_a, q1_nm, q2_nm, dt_s) -> (a1, a2, phi1', phi2', w1', w2')``: ``a`` the
     accelerations at the start state, then the new state after ``dt_s`` with currents and external torques held.
     Exactly the arithmetic of two :func:`make_tabulated_accelerations` calls and the Heun update (same operation
-    order, so the results are bit-identical), with the calls, tuples and table look-ups inlined."""
-    tab = tables or plant_tables(model)
-    rows = tab.side_rows
-    n = tab.n
-    inv_h = tab.inv_h
-    phi0 = tab.phi0
-    kti = float(model.torque_per_amp)
-    kt, dtp, dd, poff = float(model.kt), float(model.dt), float(model.d), float(model.geometry.pin_offset)
-    floor = math.floor
+    order, so the results are bit-identical), with the calls, tuples and table look-ups inlined
+    (:data:`HEUN_SOURCE`)."""
+    import textwrap
 
-    def heun(p1, p2, w1, w2, i1, i2, q1, q2, dt):
-        u1 = kti * i1 + q1
-        u2 = kti * i2 + q2
-        # slope at the start state
-        x = (p1 - phi0) * inv_h
-        k = floor(x)
-        t = x - k
-        (c0, c1, c2, c3, d0, d1, d2, d3, m0, m1, m2, m3, h0, h1, h2, h3, g0, g1, g2, g3) = rows[k % n]
-        psi1 = c0 + t * (c1 + t * (c2 + t * c3))
-        dpsi1 = d0 + t * (d1 + t * (d2 + t * d3))
-        M1 = m0 + t * (m1 + t * (m2 + t * m3))
-        dMh1 = h0 + t * (h1 + t * (h2 + t * h3))
-        qg1 = g0 + t * (g1 + t * (g2 + t * g3))
-        x = (p2 - phi0) * inv_h
-        k = floor(x)
-        t = x - k
-        (c0, c1, c2, c3, d0, d1, d2, d3, m0, m1, m2, m3, h0, h1, h2, h3, g0, g1, g2, g3) = rows[k % n]
-        psi2 = c0 + t * (c1 + t * (c2 + t * c3))
-        dpsi2 = d0 + t * (d1 + t * (d2 + t * d3))
-        M2 = m0 + t * (m1 + t * (m2 + t * m3))
-        dMh2 = h0 + t * (h1 + t * (h2 + t * h3))
-        qg2 = g0 + t * (g1 + t * (g2 + t * g3))
-        f = kt * (psi1 - psi2 - poff) + dtp * (dpsi1 * w1 - dpsi2 * w2)
-        a1 = (u1 - f * dpsi1 - dMh1 * w1 * w1 + qg1 - dd * w1) / M1
-        a2 = (u2 + f * dpsi2 - dMh2 * w2 * w2 + qg2 - dd * w2) / M2
-        # predictor (Euler) and the slope there
-        v1 = w1 + a1 * dt
-        v2 = w2 + a2 * dt
-        x = (p1 + w1 * dt - phi0) * inv_h
-        k = floor(x)
-        t = x - k
-        (c0, c1, c2, c3, d0, d1, d2, d3, m0, m1, m2, m3, h0, h1, h2, h3, g0, g1, g2, g3) = rows[k % n]
-        psi1 = c0 + t * (c1 + t * (c2 + t * c3))
-        dpsi1 = d0 + t * (d1 + t * (d2 + t * d3))
-        M1 = m0 + t * (m1 + t * (m2 + t * m3))
-        dMh1 = h0 + t * (h1 + t * (h2 + t * h3))
-        qg1 = g0 + t * (g1 + t * (g2 + t * g3))
-        x = (p2 + w2 * dt - phi0) * inv_h
-        k = floor(x)
-        t = x - k
-        (c0, c1, c2, c3, d0, d1, d2, d3, m0, m1, m2, m3, h0, h1, h2, h3, g0, g1, g2, g3) = rows[k % n]
-        psi2 = c0 + t * (c1 + t * (c2 + t * c3))
-        dpsi2 = d0 + t * (d1 + t * (d2 + t * d3))
-        M2 = m0 + t * (m1 + t * (m2 + t * m3))
-        dMh2 = h0 + t * (h1 + t * (h2 + t * h3))
-        qg2 = g0 + t * (g1 + t * (g2 + t * g3))
-        f = kt * (psi1 - psi2 - poff) + dtp * (dpsi1 * v1 - dpsi2 * v2)
-        b1 = (u1 - f * dpsi1 - dMh1 * v1 * v1 + qg1 - dd * v1) / M1
-        b2 = (u2 + f * dpsi2 - dMh2 * v2 * v2 + qg2 - dd * v2) / M2
-        h = 0.5 * dt
-        return a1, a2, p1 + h * (w1 + v1), p2 + h * (w2 + v2), w1 + h * (a1 + b1), w2 + h * (a2 + b2)
-
-    return heun
+    ns = heun_namespace(model, tables)
+    defaults = ", ".join(f"{k}={k}" for k in ns)  # the constants as locals (LOAD_FAST, not LOAD_GLOBAL)
+    src = (f"def heun(p1, p2, w1, w2, i1, i2, q1, q2, hdt, *, {defaults}):\n" + textwrap.indent(HEUN_SOURCE, "    ")
+           + "    return a1, a2, np1, np2, nw1, nw2\n")
+    exec(compile(src, "<sim_backends.coupled heun step>", "exec"), ns)
+    return ns["heun"]
 
 
 class StateHistory:
@@ -478,6 +492,10 @@ class CoupledPlant:
             self.enc_offset[1] = o2
         self.k += 1
 
+    def batch_runner(self, servos: Sequence, currents: list):
+        """A fused ``run(n, dt_s) -> steps`` for these two servos on this plant (:func:`make_batch_runner`)."""
+        return make_batch_runner(self, servos, currents)
+
     # ------------------------------------------------------------------ truth
     def open_history(self) -> HistoryReader:
         """Start keeping rows for a new reader (from the next step on)."""
@@ -508,3 +526,127 @@ class CoupledPlant:
     def energy_j(self) -> float:
         """Mechanical energy T + V of the true model at the current state [J]."""
         return float(self.model.energy(np.array([self.phi]), np.array([self.omega]))[0])
+
+
+# ---------------------------------------------------------------------------------------------- fused batches
+_BATCH_TEMPLATE = '''\
+def run(n_req, dts, *, {defaults}):
+    sv0 = servos[0]
+    sv1 = servos[1]
+    if (sv0.rec_on or sv1.rec_on or plant._backlash or plant._plant_fx is not fx_list or len(fx_list) != n_fx
+            or plant._heun is not own_heun):
+        return -1
+{load0}
+{load1}
+    m = min(n_req, btk0 - k0 - 1, btk1 - k1 - 1)
+    if m <= 0:
+        return 0
+{fx_load}
+    phi = plant.phi
+    om = plant.omega
+    p1 = phi[0]
+    p2 = phi[1]
+    w1 = om[0]
+    w2 = om[1]
+    eo = plant.enc_offset
+    eo1 = eo[0]
+    eo2 = eo[1]
+    load = plant.load_torque_nm
+    l1 = load[0]
+    l2 = load[1]
+    ktpa = plant.torque_per_amp
+    hdt = dts
+    hist = plant.history
+    keep = bool(hist._readers)
+    data = hist.data
+    limit = hist._limit
+    for _ in range(m):
+        ang0 = p1 + eo1
+        ang1 = p2 + eo2
+{step0}
+{step1}
+        i1 = out0
+        i2 = out1
+        q1 = l1
+        q2 = l2
+{fx_step}
+{heun}
+        if keep:
+            data.extend((p1, p2, w1, w2, a1, a2, i1, i2))
+            if len(data) > limit:
+                with hist.lock:
+                    hist._trim()
+        p1 = np1
+        p2 = np2
+        w1 = nw1
+        w2 = nw2
+{store0}
+{store1}
+    phi[0] = p1
+    phi[1] = p2
+    om[0] = w1
+    om[1] = w2
+    acc = plant.acc
+    acc[0] = a1
+    acc[1] = a2
+    cur = plant.current
+    cur[0] = i1
+    cur[1] = i2
+    plant.k += m
+    currents[0] = i1
+    currents[1] = i2
+    return m
+'''
+
+
+def make_batch_runner(plant: "CoupledPlant", servos: Sequence, currents: list):
+    """``run(n, dt_s) -> m``: up to ``n`` loop steps of both drives' servos (axes 0 and 1) and the plant in one
+    Python loop, every servo's state in local variables (see ``sim_backends.whistle.servo.STEP_TEMPLATE``).
+
+    Exactly the arithmetic of ``Servo.step`` x 2 + :meth:`CoupledPlant.step` per step (:data:`HEUN_SOURCE`
+    inlined; bit-identical; pinned by
+    tests/sim_core/test_batch_runner.py). Returns the steps run: fewer than ``n`` (maybe 0) when a drive's BT
+    timer falls due (the caller runs that step on the general path, which calls the timer); -1 when the batch
+    path does not apply (a drive's recorder is running, a backlash effect, the plant's effect list or its
+    ``_heun`` replaced): then nothing was run. ``currents`` (the runtime's list) receives the last step's currents."""
+    from sim_backends.effects import CoulombFriction, ViscousFriction
+    from sim_backends.whistle import servo as sv_mod
+
+    fx_list = plant._plant_fx
+    fx_load, fx_step = [], []
+    ns: dict = {}
+    for j, f in enumerate(fx_list):
+        e = getattr(f, "__self__", None)
+        func = getattr(f, "__func__", None)
+        if func is CoulombFriction.torques:
+            fx_load += [f"e{j} = fx_list[{j}].__self__", f"fc{j}, ws{j} = e{j}.torque_nm, e{j}.smoothing_rad_s",
+                        f"ax1_{j}, ax2_{j} = e{j}._axes(e{j}.axis)"]
+            fx_step += [f"q1 += -fc{j} * _tanh(w1 / ws{j}) if ax1_{j} else 0.0",
+                        f"q2 += -fc{j} * _tanh(w2 / ws{j}) if ax2_{j} else 0.0"]
+        elif func is ViscousFriction.torques:
+            fx_load += [f"e{j} = fx_list[{j}].__self__", f"vc{j} = e{j}.coefficient_nms_rad",
+                        f"ax1_{j}, ax2_{j} = e{j}._axes(e{j}.axis)"]
+            fx_step += [f"q1 += -vc{j} * w1 if ax1_{j} else 0.0", f"q2 += -vc{j} * w2 if ax2_{j} else 0.0"]
+        else:
+            fx_load += [f"f{j} = fx_list[{j}]"]
+            fx_step += [f"qa, qb = f{j}(p1, p2, w1, w2, ktpa * i1, ktpa * i2)", "q1 += qa", "q2 += qb"]
+        del e
+    import textwrap
+
+    def ind(src: str, k: int) -> str:
+        return textwrap.indent(src, " " * k) if src else ""
+
+    ns.update(heun_namespace(plant.model, plant.tables))
+    ns.update(own_heun=plant._heun, servos=list(servos), plant=plant, currents=currents, fx_list=fx_list,
+              n_fx=len(fx_list), _floor=math.floor, _sqrt=math.sqrt, _tanh=math.tanh,
+              MF_POSITION_ERROR=sv_mod.codes.MF_POSITION_ERROR, MF_SPEED_ERROR=sv_mod.codes.MF_SPEED_ERROR)
+    src = _BATCH_TEMPLATE.format(
+        defaults=", ".join(f"{k}={k}" for k in ns),  # every constant a local (LOAD_FAST, not LOAD_GLOBAL)
+        load0=ind(sv_mod.load_source(0), 4), load1=ind(sv_mod.load_source(1), 4),
+        store0=ind(sv_mod.store_source(0), 4), store1=ind(sv_mod.store_source(1), 4),
+        step0=ind(sv_mod.step_source(0), 8), step1=ind(sv_mod.step_source(1), 8),
+        fx_load=ind("\n".join(fx_load), 4), fx_step=ind("\n".join(fx_step), 8), heun=ind(HEUN_SOURCE, 8))
+    exec(compile(src, "<sim_backends.coupled batch runner>", "exec"), ns)
+    run = ns["run"]
+    run.source = src
+    return run

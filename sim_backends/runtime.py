@@ -62,6 +62,9 @@ class SimRuntime:
         self._events: list[tuple[int, int, Callable[[int], None]]] = []
         self._seq = itertools.count()
         self._in_events = False
+        self.processed_ns = -(2**62)
+        """Every event due at or before this time has been processed (``run_events``): a wire link hands its
+        drive the waiting plain characters that arrived by then (see ``sim_backends.wire``)."""
 
     # ------------------------------------------------------------------ the drives' own sample instants
     def last_sample_ns(self, k: int, t_ns: int) -> float:
@@ -89,23 +92,37 @@ class SimRuntime:
             heapq.heappush(self._events, (int(t_ns), next(self._seq), fn))
 
     def next_event_ns(self) -> int | None:
-        with self.lock:
-            return self._events[0][0] if self._events else None
+        ev = self._events
+        try:
+            return ev[0][0] if ev else None  # a list read is atomic: no lock round trip needed
+        except IndexError:  # emptied by another thread meanwhile
+            return None
 
     def run_events(self, until_ns: int | None = None) -> None:
         """Process scheduled events in time order (all of them, or those due by ``until_ns``), integrating
         the plant up to each one first. This is what makes two drives written back to back see their bytes
         in true-time order, whichever line the host wrote first."""
+        ev = self._events
+        if until_ns is not None and (not ev or ev[0][0] > until_ns):
+            # nothing due (the common case): no lock round trip; a racing schedule() is seen next time
+            if until_ns > self.processed_ns and not self._in_events:
+                self.processed_ns = until_ns
+            return
         with self.lock:
             if self._in_events:
                 return
             self._in_events = True
             try:
-                ev = self._events
                 while ev and (until_ns is None or ev[0][0] <= until_ns):
+                    # the plant first: an exception from a step hook (a signal handler's, say) leaves the event
+                    # queued, so no command is lost half-way (a wire link would wait for it for ever)
+                    self.advance_to(ev[0][0])
                     t, _, fn = heapq.heappop(ev)
-                    self.advance_to(t)
+                    if t > self.processed_ns:
+                        self.processed_ns = t
                     fn(t)
+                if until_ns is not None and until_ns > self.processed_ns:
+                    self.processed_ns = until_ns
             finally:
                 self._in_events = False
 
@@ -139,6 +156,8 @@ class SimRuntime:
 
     def advance_to(self, t_ns: int) -> None:
         """Integrate in whole loop periods up to ``t_ns``; no-op if ``t_ns <= t_ns`` reached."""
+        if t_ns - self.t_ns < self.period_ns:
+            return  # not a whole period on (self.t_ns only grows: a stale read can only say "go on")
         with self.lock:
             n = (int(t_ns) - self.t_ns) // self.period_ns
             while n > 0:
@@ -157,8 +176,47 @@ class SimRuntime:
                             entry[2] = k + entry[1]
                             entry[0](self)
 
+    _batch_runner = None  # built on first use by _batch (class default: none yet)
+    _batch_tried = False
+
+    def _batch(self):
+        """The plant's fused batch runner for these drives (``CoupledPlant`` with two drives on axes 0 and 1),
+        built once; None where there is none (then every step takes the general path)."""
+        if not self._batch_tried:
+            self._batch_tried = True
+            make = getattr(self.plant, "batch_runner", None)
+            if make is not None and len(self.drives) == 2 and [d.axis for d in self.drives] == [0, 1]:
+                self._batch_runner = make([d.servo for d in self.drives], self._currents)
+        return self._batch_runner
+
     def _run_steps(self, n: int) -> None:
-        """``n`` loop steps: every drive's servo, then the plant, then the per-step hooks."""
+        """``n`` loop steps: every drive's servo, then the plant, then the per-step hooks.
+
+        Without per-step hooks the steps run on the plant's fused batch runner where there is one (both
+        servos and the plant in one loop, state in locals: bit-identical to the general path); a step on
+        which a drive's BT timer falls due, and batches it does not cover (a recorder running), take the
+        general path."""
+        if not self._hooks:
+            run = self._batch()
+            if run is not None:
+                dt = self.dt_s
+                period = self.period_ns
+                while n > 0:
+                    m = run(n, dt)
+                    if m < 0:
+                        break  # not applicable: the general path runs the rest
+                    self.t_ns += m * period
+                    self.steps += m
+                    n -= m
+                    if n > 0:
+                        self._run_steps_general(1)
+                        n -= 1
+                if n <= 0:
+                    return
+        self._run_steps_general(n)
+
+    def _run_steps_general(self, n: int) -> None:
+        """``n`` loop steps calling every drive's ``Servo.step`` and the plant's ``step``."""
         plant = self.plant
         angle = plant.crank_angle_rad
         pstep = plant.step

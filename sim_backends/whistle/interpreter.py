@@ -36,6 +36,10 @@ SV_FLASH_CYCLES_WARN = 10000
 
 
 LOG_MAX_ENTRIES = 20_000
+_QUERIES: dict[str, tuple] = {}
+"""Parsed plain queries (``PX``, ``KP[2]``): text -> (name, spec, index), filled by ``_execute`` as it meets them
+(a query parses the same every time: PARAMS is fixed). Bounded by ``_QUERIES_MAX``."""
+_QUERIES_MAX = 512
 
 
 def format_real(x: float) -> str:
@@ -135,6 +139,37 @@ class WhistleDrive:
                 self._corrupt = self._overflow = False
                 return self._error_bytes(codes.EC_NO_INTERPRETER_MEANING)
 
+    def receive_text(self, data: bytes) -> bytes:
+        """A run of plain characters (all <= 127, no terminator), each as ``receive_byte`` would take it, in one
+        call (what a character does not depend on when it arrives). Returns the echo: ``data`` itself when
+        the echo is on (one byte per character, in order), else nothing."""
+        with self._lock:
+            buf = self._buf
+            room = self.config.max_line_chars - len(buf)
+            if len(data) > room:
+                self._overflow = True
+                data_kept = data[:room] if room > 0 else b""
+            else:
+                data_kept = data
+            buf.extend(data_kept.decode("latin-1"))
+            return data if self.echo else b""
+
+    def receive_command(self, text: bytes, term: int, t_ns: int) -> tuple[bool, bytes]:
+        """``receive_text(text)`` (plain characters, arrived before ``t_ns``), then ``receive_byte(term, t_ns)``, in one
+        call. Returns whether the characters were echoed (then the echo is ``text`` itself) and what the
+        terminator produced (its echo and the reply)."""
+        with self._lock:
+            echo = self.echo
+            if text:
+                buf = self._buf
+                room = self.config.max_line_chars - len(buf)
+                if len(text) > room:
+                    self._overflow = True
+                    buf.extend(text[:room].decode("latin-1") if room > 0 else "")
+                else:
+                    buf.extend(text.decode("latin-1"))
+            return echo, self.receive_byte(term, t_ns)
+
     def receive(self, data: bytes, t_ns: int) -> bytes:
         """All of ``data`` arriving at the same instant (a convenience for tests)."""
         out = bytearray()
@@ -144,20 +179,20 @@ class WhistleDrive:
 
     def _end_of_message(self, t_ns: int) -> bytes:
         raw = "".join(self._buf)
-        corrupt, overflow = self._corrupt, self._overflow
         self._buf = []
-        self._corrupt = self._overflow = False
+        if self._corrupt or self._overflow:
+            corrupt = self._corrupt
+            self._corrupt = self._overflow = False
+            return self._reply_error(t_ns, raw, codes.EC_COMMUNICATION if corrupt else codes.EC_RX_OVERFLOW)
         text = raw.translate(_WHITESPACE)
-        if corrupt:
-            return self._reply_error(t_ns, raw, codes.EC_COMMUNICATION)
-        if overflow:
-            return self._reply_error(t_ns, raw, codes.EC_RX_OVERFLOW)
         if not text:
             return b""  # a bare terminator is echoed and ignored
-        try:
-            self.runtime.advance_to(t_ns)
-        except Exception:
-            self.internal_errors += 1
+        runtime = self.runtime
+        if t_ns - runtime.t_ns >= runtime.period_ns:  # (advance_to's own early out, without the call)
+            try:
+                runtime.advance_to(t_ns)
+            except Exception:
+                self.internal_errors += 1
         self._now_ns = t_ns
         try:
             value = self._execute(text)
@@ -183,6 +218,9 @@ class WhistleDrive:
 
     # ================================================================== parsing
     def _execute(self, s: str) -> str:
+        hit = _QUERIES.get(s)
+        if hit is not None:  # a query met before: skip the parsing
+            return self._format(hit[1], self._get(hit[0], hit[2]))
         j = 0
         n = len(s)
         while j < n and s[j].isalpha():
@@ -209,6 +247,8 @@ class WhistleDrive:
                 return ""
             if not spec.readable:
                 raise CommandError(codes.EC_SYNTAX, f"{name} needs '=value'")
+            if len(_QUERIES) < _QUERIES_MAX:
+                _QUERIES[s] = (name, spec, index)
             return self._format(spec, self._get(name, index))
         if rest[0] != "=":
             raise CommandError(codes.EC_SYNTAX, f"expected '=' or a terminator after {name}, got {rest[:8]!r}")

@@ -5,6 +5,10 @@ feed-forwards, current limits and the loop-level faults (ER[2], ER[3], HL/LL).
 Hot path: :meth:`Servo.step` runs at the loop rate for every drive, so it uses plain floats and cached
 attributes only. Units: counts, counts/s and counts/s^2 in *drive* time (the drive's crystal), amperes.
 Gains arrive already converted by ``scaling.py``.
+
+The same loop also exists as source text (``STEP_TEMPLATE``, end of this module) for the coupled plant's fused
+batch runner, which steps both servos and the plant in one loop with all state in locals; the two must be
+changed together (tests/sim_core/test_batch_runner.py pins them bit for bit).
 """
 
 from __future__ import annotations
@@ -369,3 +373,209 @@ class Servo:
 
 def _noop() -> None:
     pass
+
+
+# ---------------------------------------------------------------------------------------------- fused batches
+# The same loop as :meth:`Servo.step` (with :meth:`Servo._profile` inlined), written once as source text with
+# ``@`` for the servo's index, so a batch runner (``sim_backends.coupled.make_batch_runner``) can step several
+# servos and the plant in one Python loop with every servo's state in local variables: no attribute access,
+# no method call per step. Same operations in the same order, so the results are bit-identical (pinned by
+# tests/sim_core/test_batch_runner.py). Any change to ``step``/``_profile`` must be made here too.
+# Not covered here (the runner falls back to ``Servo.step`` for that step or batch): the BT timer callback
+# and the recorder.
+
+STATE_RW = (
+    # (local, attribute): state the loop changes; loaded before a batch, stored after it
+    ("px", "px"), ("vi", "vx_i"), ("vx", "vx"), ("k", "k"), ("integ", "integ"), ("vcmd", "v_cmd"),
+    ("ilim", "i_lim"), ("pu", "peak_used"), ("clim", "current_limited"), ("icmd", "i_cmd"), ("cur", "current"),
+    ("mode", "mode"), ("trap", "trap_done"), ("drain", "drain"), ("ptrap", "p_trap"), ("vtrap", "v_trap"),
+    ("sfi", "sf_i"), ("sfsum", "sf_sum"), ("sfbuf", "sf_buf"), ("vref", "v_ref"), ("aref", "a_ref"),
+    ("pref", "p_ref"), ("dec", "dec"), ("sbl", "stopped_by_limit"),
+)
+STATE_RO = (
+    # (local, attribute): read only while stepping (changed by the interpreter between batches)
+    ("cpr", "cpr_rad"), ("off", "pos_offset"), ("vbuf", "vx_buf"), ("vn", "vx_n"), ("vsc", "vx_scale"),
+    ("btk", "bt_k"), ("on", "motor_on"), ("um", "um"), ("tc", "tc"), ("dt", "dt"), ("idt", "inv_dt"),
+    ("hl3", "hl3"), ("ll3", "ll3"), ("sd", "_sd"), ("er3", "er3"), ("er2", "er2"), ("hl2", "hl2"), ("ll2", "ll2"),
+    ("kpp", "kpp"), ("ff2", "ff2"), ("kvi", "kvi"), ("kvp", "kvp"), ("ff1", "ff1"), ("cl1", "cl1"), ("pl1", "pl1"),
+    ("pl2", "pl2"), ("lag", "lag_a"), ("tgt", "target"), ("spd", "spd"), ("acc", "acc"), ("jv", "jv"),
+    ("sfn", "sf_n"), ("sfinv", "sf_inv"),
+)
+
+
+def load_source(i: int) -> str:
+    """Statements binding servo ``i``'s state to locals (``sv{i}`` must name the servo)."""
+    derived = (f"ner3{i} = -er3{i}", f"ner2{i} = -er2{i}", f"ncl1{i} = -cl1{i}")
+    return "\n".join([f"{loc}{i} = sv{i}.{attr}" for loc, attr in STATE_RW + STATE_RO] + list(derived))
+
+
+def store_source(i: int) -> str:
+    """Statements writing servo ``i``'s changed state back."""
+    return "\n".join(f"sv{i}.{attr} = {loc}{i}" for loc, attr in STATE_RW)
+
+
+STEP_TEMPLATE = """\
+px = _floor(ang@ * cpr@) + off@
+dpx = px - px@
+px@ = px
+vx@ = (px - vbuf@[vi@]) * vsc@
+vbuf@[vi@] = px
+vi@ += 1
+if vi@ == vn@:
+    vi@ = 0
+k@ += 1
+if not on@:
+    out@ = 0.0
+else:
+    flt = 0
+    if um@ == 1:
+        i_cmd = tc@
+        di = 0.0
+    else:
+        if mode@:
+            if trap@:
+                v = 0.0
+            elif mode@ == 1:
+                p = ptrap@
+                v = vtrap@
+                rem = tgt@ - p
+                s = 1.0 if rem >= 0.0 else -1.0
+                rem *= s
+                vs = v * s
+                if vs < 0.0:
+                    vs += dec@ * dt@
+                    if vs > 0.0:
+                        vs = 0.0
+                    ptrap@ = p + s * vs * dt@
+                    v = s * vs
+                else:
+                    vn_ = vs + acc@ * dt@
+                    if vn_ > spd@:
+                        vn_ = vs - dec@ * dt@
+                        if vn_ < spd@:
+                            vn_ = spd@
+                    vb = _sqrt(2.0 * dec@ * rem)
+                    if vn_ > vb:
+                        lo = vs - 1.5 * dec@ * dt@
+                        vn_ = vb if vb > lo else lo
+                    stp = vn_ * dt@
+                    if stp >= rem and vn_ <= 2.0 * dec@ * dt@ + 1e-9:
+                        ptrap@ = tgt@
+                        v = 0.0
+                        trap@ = True
+                        drain@ = sfn@
+                    else:
+                        ptrap@ = p + s * stp
+                        v = s * vn_
+                vtrap@ = v
+            else:
+                v = vtrap@
+                vt = jv@ if mode@ == 2 else 0.0
+                if v < vt:
+                    v += (acc@ if v >= 0.0 else dec@) * dt@
+                    if v > vt:
+                        v = vt
+                elif v > vt:
+                    v -= (acc@ if v <= 0.0 else dec@) * dt@
+                    if v < vt:
+                        v = vt
+                ptrap@ += v * dt@
+                vtrap@ = v
+                if v == 0.0 and vt == 0.0:
+                    trap@ = True
+                    drain@ = sfn@
+            if sfn@ > 1:
+                j = sfi@
+                ssum = sfsum@ + v - sfbuf@[j]
+                sfbuf@[j] = v
+                j += 1
+                sfi@ = 0 if j == sfn@ else j
+                sfsum@ = ssum
+                vs = ssum * sfinv@
+            else:
+                vs = v
+            aref@ = (vs - vref@) * idt@
+            vref@ = vs
+            pref@ += vs * dt@
+            if trap@:
+                drain@ -= 1
+                if drain@ <= 0:
+                    mode@ = 0
+                    trap@ = False
+                    pref@ = ptrap@
+                    vref@ = aref@ = vtrap@ = 0.0
+                    sfbuf@ = [0.0] * sfn@
+                    sfsum@ = 0.0
+                    sfi@ = 0
+            if (px > hl3@ and vref@ > 0.0) or (px < ll3@ and vref@ < 0.0):
+                if mode@ != 3:
+                    if mode@ != 0 and not trap@:
+                        dec@ = float(sd@)
+                        mode@ = 3
+                    sbl@ = True
+        if um@ == 5:
+            e_p = pref@ - px
+            if e_p > er3@ or e_p < ner3@:
+                flt = MF_POSITION_ERROR
+            else:
+                v_cmd = kpp@ * e_p + ff2@ * vref@
+        else:
+            v_cmd = vref@
+        if not flt:
+            vcmd@ = v_cmd
+            ev = v_cmd - vx@
+            if ev > er2@ or ev < ner2@:
+                flt = MF_SPEED_ERROR
+            elif vx@ > hl2@ or vx@ < ll2@:
+                sbl@ = True
+                flt = MF_SPEED_ERROR
+            else:
+                di = kvi@ * (v_cmd * dt@ - dpx)
+                i_cmd = kvp@ * (v_cmd - dpx * idt@) + integ@ + di + ff1@ * aref@
+    if flt:
+        # a loop fault: the servo's own fault() (motor off, loop reset), then its state again
+        {store}
+        sv@.fault(flt)
+        {load}
+        out@ = 0.0
+    else:
+        lim = ilim@
+        if i_cmd > lim:
+            i_cmd = lim
+            clim@ = True
+            if di < 0.0:
+                integ@ += di
+        elif i_cmd < -lim:
+            i_cmd = -lim
+            clim@ = True
+            if di > 0.0:
+                integ@ += di
+        else:
+            clim@ = False
+            integ@ += di
+        if i_cmd > cl1@ or i_cmd < ncl1@:
+            pu@ = pu@ + dt@
+            if pu@ >= pl2@:
+                ilim@ = cl1@
+        elif pu@ > 0.0:
+            pu@ = pu@ - dt@
+            if pu@ <= 0.0:
+                pu@ = 0.0
+                ilim@ = pl1@
+        icmd@ = i_cmd
+        if lag@:
+            cur@ = cur@ + (i_cmd - cur@) * lag@
+        else:
+            cur@ = i_cmd
+        out@ = cur@
+"""
+
+
+def step_source(i: int) -> str:
+    """Servo ``i``'s loop step on locals: reads ``ang{i}`` (encoder angle, rad), sets ``out{i}`` (current, A)."""
+    import textwrap
+
+    ind = " " * 8
+    body = STEP_TEMPLATE.replace("{store}", textwrap.indent(store_source(i), ind).lstrip())
+    body = body.replace("{load}", textwrap.indent(load_source(i), ind).lstrip())
+    return body.replace("@", str(i))
