@@ -19,7 +19,7 @@ import errno
 import os
 import select
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
 import serial
@@ -112,22 +112,30 @@ class DriveStats:
     bytes_read: int = 0
 
 
-@dataclass
 class _InFlight:
-    """A line written whose replies are still to be read."""
+    """A line written whose replies are still to be read.
 
-    parser: ReplyParser
-    command_text: str
-    t_write_ns: int
-    deadline_ns: int
-    received: bytearray = field(default_factory=bytearray)
-    # a reply begun and then quiet this long (ns) is incomplete for good: a terminator was garbled on the
-    # line, so a reply will never come — ElmoProtocolError at once instead of waiting for the deadline
-    quiet_ns: int | None = None
-    # paced reading: sleep until then before the first read (the replies' expected arrival), so the host
-    # wakes once per line instead of once per chunk the port delivers
-    wake_ns: int | None = None
-    shape: str | None = None
+    ``quiet_ns``: a reply begun and then quiet this long (ns) is incomplete for good: a terminator was garbled on
+    the line, so a reply will never come — ElmoProtocolError at once instead of waiting for the deadline.
+    ``wake_ns``: paced reading: sleep until then before the first read (the replies' expected arrival), so the
+    host wakes once per line instead of once per chunk the port delivers. ``names``: the commands' value keys
+    (``PX``, ``KP[2]``) for the line's Sample."""
+
+    __slots__ = ("parser", "command_text", "t_write_ns", "deadline_ns", "received", "quiet_ns", "wake_ns", "shape",
+                 "names")
+
+    def __init__(self, parser: ReplyParser, command_text: str, t_write_ns: int, deadline_ns: int,
+                 received: bytearray | None = None, quiet_ns: int | None = None, wake_ns: int | None = None,
+                 shape: str | None = None, names: tuple[str, ...] | None = None) -> None:
+        self.parser = parser
+        self.command_text = command_text
+        self.t_write_ns = t_write_ns
+        self.deadline_ns = deadline_ns
+        self.received = bytearray() if received is None else received
+        self.quiet_ns = quiet_ns
+        self.wake_ns = wake_ns
+        self.shape = shape
+        self.names = names
 
 
 def _name(key: Command) -> str:
@@ -140,11 +148,14 @@ class _Replies(list):
     parsed: list[Value]
 
 
-def _sample(cmds: Sequence[Command], replies: Sequence[Reply], t_write_ns: int, t_done_ns: int) -> Sample:
+def _sample(cmds: Sequence[Command], replies: Sequence[Reply], t_write_ns: int, t_done_ns: int,
+            names: Sequence[str] | None = None) -> Sample:
     parsed = getattr(replies, "parsed", None)
     if parsed is None:
         parsed = [parse_value(r.value) for r in replies]
-    return Sample({_name(c): v for c, v in zip(cmds, parsed)}, t_write_ns, t_done_ns)
+    if names is None:
+        names = [_name(c) for c in cmds]
+    return Sample(dict(zip(names, parsed)), t_write_ns, t_done_ns)
 
 
 def _as_command(item: str | Command) -> Command:
@@ -191,7 +202,8 @@ class ElmoDrive:
         self._closed = False
         self._reply_ns: dict[str, int] = {}  # paced reading: how long the last line of each shape took
         self._reply_len: dict[str, int] = {}  # paced reading: how many bytes its replies were
-        self._lines: dict[str, tuple[bytes, str, tuple[bytes, ...]]] = {}  # line text -> (bytes, shape, encoded)
+        # line text -> (bytes, shape, commands encoded, value keys)
+        self._lines: dict[str, tuple[bytes, str, tuple[bytes, ...], tuple[str, ...]]] = {}
         baud = getattr(port, "baudrate", None) or baudrate
         self._byte_time_s = 10.0 / float(baud)
         # reads block at most this long so that the overall deadline is kept closely
@@ -258,8 +270,9 @@ class ElmoDrive:
             cached = self._lines[key] = (
                 encode_line(commands),
                 "".join(c.mnemonic + ("=" if c.value is not None else ";") for c in commands),
-                tuple(t.encode("latin-1") for t in texts))
-        line, shape_key, encoded = cached
+                tuple(t.encode("latin-1") for t in texts),
+                tuple(_name(c) for c in commands))
+        line, shape_key, encoded, names = cached
         port = self.port
         try:
             fd = self._posix_fd()
@@ -287,7 +300,7 @@ class ElmoDrive:
                 wake_ns = t_write + int(PACE_FRACTION * last)
         return _InFlight(ReplyParser(texts, echo=self.echo, encoded=encoded), key, t_write,
                          t_write + int((self.timeout_s if timeout_s is None else timeout_s) * 1e9),
-                         quiet_ns=None if quiet_s is None else int(quiet_s * 1e9), wake_ns=wake_ns, shape=shape)
+                         None, None if quiet_s is None else int(quiet_s * 1e9), wake_ns, shape, names)
 
     def _receive(self, f: "_InFlight") -> tuple[list[Reply], int, int]:
         parser, command_text, received = f.parser, f.command_text, f.received
@@ -304,17 +317,19 @@ class ElmoDrive:
         end_ns = None  # paced reading: when the rest is expected in full
         virtual = PACE_TO_END_VIRTUAL and getattr(clock, "virtual", False)
         fd = self._posix_fd()
-        read_timeout = self.port.timeout
+        port = self.port
+        read_timeout = port.timeout
         while not parser.done:
-            if fd is not None:  # the direct read, without _read_some's per-call port checks
-                try:
+            # the read inlined (what _read_some does, without its per-call port checks)
+            try:
+                if fd is not None:
                     chunk = _posix_read(fd, read_timeout)
-                except (serial.SerialException, OSError) as exc:
-                    raise ElmoConnectionError(
-                        self.name, f"read failed after {command_text!r} ({exc}); the drive or cable was lost"
-                    ) from exc
-            else:
-                chunk = self._read_some(command_text, received, parser.min_remaining())
+                else:
+                    chunk = port.read(max(port.in_waiting, parser.min_remaining(), 1))
+            except (serial.SerialException, OSError) as exc:
+                raise ElmoConnectionError(
+                    self.name, f"read failed after {command_text!r} ({exc}); the drive or cable was lost"
+                ) from exc
             if chunk:
                 received += chunk
                 try:
@@ -911,25 +926,30 @@ def transact_concurrently(
     (ElmoProtocolError at once rather than a timeout) — for lines of quick commands only, never SV/BH.
     ``timeout_s`` overrides the drives' own timeout for this line (a first, short attempt at a shutdown).
     """
-    cmd_lists = [[_as_command(c) for c in cmds] for _, cmds in jobs]
-    results: list[Sample | ElmoException | None] = [None] * len(jobs)
-    inflight: list[_InFlight | None] = [None] * len(jobs)
-    locked: list[bool] = [False] * len(jobs)
+    # the runner's lines are Commands already: converted only when some item is text
+    cmd_lists = [cmds if all(type(c) is Command for c in cmds) else [_as_command(c) for c in cmds]
+                 for _, cmds in jobs]
+    n_jobs = len(jobs)
+    results: list[Sample | ElmoException | None] = [None] * n_jobs
+    inflight: list[_InFlight | None] = [None] * n_jobs
+    locked: list[bool] = [False] * n_jobs
     try:
-        for i, ((drive, _), cmds) in enumerate(zip(jobs, cmd_lists)):
+        for i in range(n_jobs):
+            drive = jobs[i][0]
             if drive._closed:
                 results[i] = ElmoConnectionError(drive.name, "the drive object is closed; open a new ElmoDrive")
                 continue
             drive._lock.acquire()
             locked[i] = True
             try:
-                inflight[i] = drive._send(cmds, quiet_s, timeout_s)
+                inflight[i] = drive._send(cmd_lists[i], quiet_s, timeout_s)
             except ElmoException as exc:
                 results[i] = exc
-        for i, ((drive, _), cmds) in enumerate(zip(jobs, cmd_lists)):
+        for i in range(n_jobs):
             f = inflight[i]
             if f is None:
                 continue
+            drive, cmds = jobs[i][0], cmd_lists[i]
             try:
                 replies, t_w, t_d = drive._receive(f)
             except (ElmoTimeout, ElmoProtocolError) as exc:
@@ -948,7 +968,7 @@ def transact_concurrently(
             except ElmoException as exc:
                 results[i] = exc
                 continue
-            results[i] = _sample(cmds, replies, t_w, t_d)
+            results[i] = _sample(cmds, replies, t_w, t_d, f.names)
     finally:
         for i, (drive, _) in enumerate(jobs):
             if locked[i]:

@@ -19,6 +19,8 @@ Value = Union[int, float, str]
 TERMINATOR = ";"
 _MNEMONIC_RE = re.compile(r"^[A-Za-z]{2}$")
 _INT_RE = re.compile(r"^[+-]?\d+$")
+# a byte that sends ReplyParser.feed byte by byte: non-ASCII, '?' (error replies), CR, LF (one search, not four)
+_SLOW_BYTE = re.compile(rb"[?\r\n\x80-\xff]")
 _FLOAT_RE = re.compile(r"^[+-]?(\d+\.\d*|\.\d+|\d+)([eE][+-]?\d+)?$")
 
 MAX_VALUE_BYTES = 1 << 17  # a recorder upload (BH) of 16384 samples in hex fits
@@ -137,11 +139,15 @@ def parse_command(text: str) -> Command:
 def parse_value(text: str) -> Value:
     """A reply value: int if it has no decimal point or exponent, float if it does, else the text."""
     t = text.strip()
-    if t.isascii() and (t.isdigit() or (t[:1] in ("-", "+") and t[1:].isdigit())):
-        return int(t)  # the common case, without a regex (same result as _INT_RE)
-    if _INT_RE.match(t):
+    if t.isascii():
+        if t.isdigit() or (t[:1] in ("-", "+") and t[1:].isdigit()):
+            return int(t)  # the common case, without a regex (same result as _INT_RE)
+        # ASCII text that is not [+-]digits matches neither _INT_RE nor, without a '.' or an exponent, _FLOAT_RE
+        if ("." in t or "e" in t or "E" in t) and _FLOAT_RE.match(t):
+            return float(t)
+    elif _INT_RE.match(t):  # non-ASCII digits (\d): as the patterns always took them
         return int(t)
-    if _FLOAT_RE.match(t):
+    elif _FLOAT_RE.match(t):
         return float(t)
     if t.lower().startswith("0x"):
         try:
@@ -159,6 +165,18 @@ class Reply:
     value: str  # the text between echo and ';' ('' for assignments and actions)
     error: bool = False
     error_byte: int | None = None
+
+
+def _plain_reply(command: str, value: str, _new=object.__new__) -> Reply:
+    """``Reply(command, value, False, None)`` at half the cost of the frozen dataclass's ``__init__`` (its four
+    ``object.__setattr__`` calls); the same object (equal, same hash). A telemetry line parses a dozen."""
+    r = _new(Reply)
+    d = r.__dict__
+    d["command"] = command
+    d["value"] = value
+    d["error"] = False
+    d["error_byte"] = None
+    return r
 
 
 class ReplyParser:
@@ -189,8 +207,11 @@ class ReplyParser:
     def min_remaining(self) -> int:
         """A lower bound on the bytes still to come: the rest of the echo, and at least ``;`` per reply.
         Reading this many never reads past the replies, and saves a read call per byte."""
-        if self.done:
+        left = len(self.commands) - self._i
+        if left <= 0:
             return 0
+        if not self.echo:
+            return left  # a ';' per reply still to come
         n = 0
         cmd = self.commands[self._i]
         if self._stage == "echo":
@@ -205,11 +226,14 @@ class ReplyParser:
         time — echo compared by slice, values split at ';' — anything else byte by byte, with the same result."""
         if not data:
             return
-        if self.done or not data.isascii() or b"?" in data or b"\r" in data or b"\n" in data:
+        if self._i >= len(self.commands) or _SLOW_BYTE.search(data) is not None:
             for b in data:
                 self._feed_byte(b)
             return
-        self._feed_fast(bytes(data))
+        if self.echo:
+            self._feed_fast(bytes(data))
+        else:
+            self._feed_values(bytes(data))
 
     def _feed_fast(self, data: bytes) -> None:
         if not self.echo:
@@ -274,7 +298,7 @@ class ReplyParser:
             for p in parts:
                 if len(p) > MAX_VALUE_BYTES:
                     raise ProtocolViolation(f"reply value longer than {MAX_VALUE_BYTES} bytes without ';'")
-                replies.append(Reply(commands[i], p.decode("ascii"), False, None))
+                replies.append(_plain_reply(commands[i], p.decode("ascii")))
                 i += 1
             self._i = i
             if i >= len(commands):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import time
 
 from rich.console import Console, Group
 from rich.live import Live
@@ -11,8 +12,14 @@ from rich.table import Table
 
 from rig.runner.runner import StepSummary, Ui
 
+REFRESH_PER_S = 4  # the live panel's redraws per second (wall clock)
+
 
 class RichUi(Ui):
+    """The panel is rebuilt at most REFRESH_PER_S times a wall-clock second: the runner reports every 0.2 s of
+    the run's clock, which on a virtual clock (``rig demo``) comes many times a wall second, while the panel is
+    drawn only REFRESH_PER_S times a second anyway."""
+
     def __init__(self, console: Console | None = None) -> None:
         self.console = console or Console()
         self.progress = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
@@ -22,11 +29,12 @@ class RichUi(Ui):
         self._panel = Table.grid(padding=(0, 2))
         self._done = 0
         self._n = 1
+        self._last_render_s = -1e9
 
     def start(self, campaign: str, n_steps: int, estimate_s: float) -> None:
         self._n = max(1, n_steps)
         self._task = self.progress.add_task(f"{campaign}: {n_steps} steps", total=n_steps)
-        self._live = Live(self._render(), console=self.console, refresh_per_second=4, transient=False)
+        self._live = Live(self._render(), console=self.console, refresh_per_second=REFRESH_PER_S, transient=False)
         self._live.start()
 
     def _render(self, status: dict | None = None):
@@ -41,8 +49,13 @@ class RichUi(Ui):
         return Group(self.progress, t)
 
     def update(self, status: dict) -> None:
-        if self._live is not None:
-            self._live.update(self._render(status))
+        if self._live is None:
+            return
+        now = time.monotonic()
+        if now - self._last_render_s < 1.0 / REFRESH_PER_S:
+            return  # drawn no sooner than the next redraw anyway
+        self._last_render_s = now
+        self._live.update(self._render(status))
 
     def step_done(self, summary: StepSummary) -> None:
         self._done += 1
@@ -65,6 +78,6 @@ class RichUi(Ui):
             return super().ask(question)
         self.stop()
         answer = self.console.input(f"[bold]{question}[/] ")
-        self._live = Live(self._render(), console=self.console, refresh_per_second=4)
+        self._live = Live(self._render(), console=self.console, refresh_per_second=REFRESH_PER_S)
         self._live.start()
         return answer

@@ -119,6 +119,8 @@ class ProtoLayout:
         self._struct = struct.Struct("<" + "".join(f"{len(f.tag)}s{_STRUCT_CODES[f.type]}" for f in self.fields))
         self._tags = tuple(f.tag for f in self.fields)
         self._int_fields = frozenset(f.name for f in self.fields if f.is_integer)
+        # (name, is_integer) per field, for fill's per-block loop (np_dtype/is_integer build a dtype per call)
+        self._fill_fields = tuple((f.name, f.is_integer) for f in self.fields)
 
     # ---- schema -------------------------------------------------------------------------------------
     def file_descriptor_set(self) -> bytes:
@@ -201,24 +203,27 @@ class ProtoLayout:
             self.check_fields(topic, list(columns))
         if tags:
             out[...] = self.tag_template[0]
-        for f in self.fields:
-            col = np.asarray(columns[f.name])
+        shape = (n,)
+        for name, is_integer in self._fill_fields:
+            col = np.asarray(columns[name])
             if col.ndim == 0:
-                col = np.broadcast_to(col, (n,))
-            if col.shape != (n,):
+                col = np.broadcast_to(col, shape)
+            if col.shape != shape:
                 raise RecorderError(
-                    f"topic {topic}: field {f.name!r} has shape {col.shape}, expected ({n},) like t_ns"
+                    f"topic {topic}: field {name!r} has shape {col.shape}, expected ({n},) like t_ns"
                 )
-            if f.is_integer and col.dtype.kind not in "iub":
-                if col.dtype.kind != "f":
-                    raise RecorderError(f"topic {topic}: field {f.name!r} must be numeric, got dtype {col.dtype}")
+            kind = col.dtype.kind
+            if is_integer and kind not in "iub":
+                if kind != "f":
+                    raise RecorderError(f"topic {topic}: field {name!r} must be numeric, got dtype {col.dtype}")
                 if not np.all(np.isfinite(col)) or not np.array_equal(col, np.round(col)):
+                    ftype = next(f.type for f in self.fields if f.name == name)
                     raise RecorderError(
-                        f"topic {topic}: field {f.name!r} is {f.type} (integer) but got non-integer values"
+                        f"topic {topic}: field {name!r} is {ftype} (integer) but got non-integer values"
                     )
-            elif col.dtype.kind not in "iubf":
-                raise RecorderError(f"topic {topic}: field {f.name!r} must be numeric, got dtype {col.dtype}")
-            out[f.name] = col
+            elif kind not in "iubf":
+                raise RecorderError(f"topic {topic}: field {name!r} must be numeric, got dtype {col.dtype}")
+            out[name] = col
 
     def encode(self, topic: str, n: int, columns: Mapping[str, np.ndarray]) -> np.ndarray:
         """``n`` encoded messages as a structured array (``arr.tobytes()`` = the concatenated messages)."""

@@ -139,7 +139,8 @@ class RunRecorder:
         self._failed: BaseException | None = None
         self._json: dict[str, tuple[int, dict]] = {}
         self._proto: dict[str, tuple[int, ProtoLayout]] = {}
-        self._templates: dict[int, np.ndarray] = {}  # channel id -> records with the constant bytes set
+        # channel id -> (records with the constant bytes set, as bytes; their record dtype)
+        self._templates: dict[int, tuple[np.ndarray, np.dtype]] = {}
         self._schema_ids: dict[tuple[str, str], int] = {}
         meta = encode_metadata(metadata)  # validate before creating a file
 
@@ -316,13 +317,14 @@ class RunRecorder:
     def _records_from_template(self, channel_id: int, layout: ProtoLayout, n: int) -> np.ndarray:
         """``n`` records of ``channel_id`` with their constant bytes (opcode, length, channel, field tags) set:
         one copy of a cached template instead of a strided write per constant field."""
-        dt = record_dtype(layout.payload_dtype)
-        tmpl = self._templates.get(channel_id)
-        if tmpl is None or tmpl.size < n * dt.itemsize:
+        cached = self._templates.get(channel_id)
+        if cached is None or cached[0].size < n * cached[1].itemsize:
+            dt = cached[1] if cached is not None else record_dtype(layout.payload_dtype)
             recs = np.empty(max(n, 4096), dtype=dt)
             recs["data"] = layout.tag_template[0]
             self._w.record_template(channel_id, recs)
-            tmpl = self._templates[channel_id] = recs.view(np.uint8)
+            cached = self._templates[channel_id] = (recs.view(np.uint8), dt)
+        tmpl, dt = cached
         # copied as plain bytes (a memcpy; a structured copy goes field by field)
         return tmpl[:n * dt.itemsize].copy().view(dt)
 

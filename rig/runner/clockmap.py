@@ -99,21 +99,26 @@ class ClockMap:
         x = self._tm_buf[:n] - ref
         h0 = float(self._last_host)
         y = self._host_buf[:n] - h0
-        keep = np.ones(len(x), dtype=bool)
+        # keep=None: every pair (x, y and r themselves instead of copies through an all-true mask: same numbers)
+        keep: np.ndarray | None = None
+        n_keep = n
         for _ in range(2):
-            if keep.sum() < 2 or np.ptp(x[keep]) == 0:
+            xk, yk = (x, y) if keep is None else (x[keep], y[keep])
+            if n_keep < 2 or np.ptp(xk) == 0:
                 return
-            b, a = _line_fit(x[keep], y[keep])
+            b, a = _line_fit(xk, yk)
             r = y - (a + b * x)
-            mad = _median(np.abs(r[keep] - _median(r[keep]))) * 1.4826
+            rk = r if keep is None else r[keep]
+            mad = _median(np.abs(rk - _median(rk))) * 1.4826
             lim = 3.0 * max(mad, 1.0)
             new_keep = np.abs(r) <= lim
-            if new_keep.sum() < max(2, len(x) // 2) or np.array_equal(new_keep, keep):
+            n_new = int(np.count_nonzero(new_keep))
+            if n_new < max(2, n // 2) or (n_new == n if keep is None else np.array_equal(new_keep, keep)):
                 break
-            keep = new_keep
-        r = y[keep] - (a + b * x[keep])
+            keep, n_keep = new_keep, n_new
+        r = y - (a + b * x) if keep is None else y[keep] - (a + b * x[keep])
         self.fit = ClockFit(offset_ns=h0 + a, ns_per_us=b, tm_ref_us=ref,
-                            residual_ns=float(np.sqrt(np.mean(r**2))), n=int(keep.sum()))
+                            residual_ns=float(np.sqrt(np.mean(r**2))), n=n_keep)
 
     def to_host_ns(self, tm_unwrapped_us: float) -> float:
         """Host time (ns) of an unwrapped TM value. Before two pairs exist, raises."""

@@ -76,6 +76,11 @@ def _raw_phase_layout():
 
 
 RAW_PHASE = _raw_phase_layout()
+# the fields of the tick's topics, in the order the loop buffers them (rig/recorder/schemas.py has the layouts)
+DRIVE_STATE_FIELDS = ("t_host_ns", "tm_us", "px_counts", "vx_counts_s", "iq_a", "t_write_ns", "t_done_ns",
+                      "t_px_ns", "t_iq_ns")
+PHASE_FIELDS = ("target_deg", "measured_deg", "error_deg", "trim_counts_s")
+RAW_PHASE_FIELDS = ("measured_deg",)
 
 
 class RunAbort(Exception):
@@ -275,8 +280,10 @@ class Runner:
         self._noise_run = 0
         self._last_good: list[AxisSample] | None = None
         # telemetry buffers (flushed to the recorder every RECORD_EVERY_S)
-        self._buf: dict[str, list] = {}
+        self._buf: dict[str, tuple[tuple[str, ...], list]] = {}  # topic -> (field names, rows (t_ns, *values))
         self._last_record_ns = 0
+        self._fsm_pending: list = []  # converted force-sensor blocks not yet recorded (see _poll_fsm)
+        self._fsm_written_ns = 0
         self.n_ticks = 0
 
     # -------------------------------------------------------------- external control (threads, signals)
@@ -482,6 +489,12 @@ class Runner:
         prev_step: Step | None = None
         if self.fsm is not None:
             self.fsm.start()
+        # per-tick constants and the row buffers of the tick's topics (flushed every RECORD_EVERY_S)
+        maps, sampling, dirs, byte_ns_of = self.maps, self.sampling, self.dirs, self.byte_ns
+        names = [dc.name for dc in self.cfg.drives]
+        state_rows = [self._rows(f"/drive{i + 1}/state", DRIVE_STATE_FIELDS) for i in range(2)]
+        phase_rows = self._rows("/phase", PHASE_FIELDS)
+        raw_rows = self._rows("/phase/raw", RAW_PHASE_FIELDS)
         for step in self.steps:
             change = operator_change(prev_step, step)
             if change:
@@ -543,36 +556,38 @@ class Runner:
                 self._confirm_repetitive(jv, sent_jv)
                 garbled = False
                 for i, r in enumerate(results):
-                    name = self.cfg.drives[i].name
-                    tm = int(r["TM"])
+                    v = r.values
+                    tm = int(v["TM"])
+                    byte_ns = byte_ns_of[i]
+                    cmap = maps[i]
                     # the drive read TM when the "TM;" terminator (byte 6 of the telemetry, after a leading
                     # "BG;" if any) reached it; the PX query came three bytes earlier and reports the drive's
                     # latest loop sample before that
-                    t_tm = r.t_write_ns + (6 + lead[i]) * self.byte_ns[i]
-                    if not self.maps[i].plausible(tm, int(t_tm)):
+                    t_tm = r.t_write_ns + (6 + lead[i]) * byte_ns
+                    if not cmap.plausible(tm, int(t_tm)):
                         garbled = True  # a TM garbled on the line: it would fake a counter wrap
                         break
-                    tm_unwrapped = self.maps[i].add(tm, int(t_tm))
-                    px, vx, iq = int(r["PX"]), float(r["VX"]), float(r["IQ"])
-                    tm_px_query = tm_unwrapped - 3 * self.byte_ns[i] * 1e-3
-                    self.sampling[i].add(tm_px_query, px, vx)
-                    tm_sample = self.sampling[i].sample_tm(tm_px_query)
-                    fit = self.maps[i].fit
-                    if fit is not None:
-                        t_host = self.maps[i].to_host_ns(tm_unwrapped)
-                        t_px = self.maps[i].to_host_ns(tm_sample)
+                    tm_unwrapped = cmap.add(tm, int(t_tm))
+                    px, vx, iq = int(v["PX"]), float(v["VX"]), float(v["IQ"])
+                    tm_px_query = tm_unwrapped - 3 * byte_ns * 1e-3
+                    sph = sampling[i]
+                    sph.add(tm_px_query, px, vx)
+                    tm_sample = sph.sample_tm(tm_px_query)
+                    if cmap.fit is not None:
+                        t_host = cmap.to_host_ns(tm_unwrapped)
+                        t_px = cmap.to_host_ns(tm_sample)
                     else:
                         t_host = t_tm
                         t_px = t_tm - (tm_unwrapped - tm_sample) * 1e3
-                    samples.append(AxisSample(t_px, px * self.dirs[i], vx * self.dirs[i]))
-                    readings.append(DriveReading(name, px, vx, iq,
-                                                 int(r["MF"]) if status_tick else None,
-                                                 int(r["MO"]) if status_tick else None))
+                    d = dirs[i]
+                    samples.append(AxisSample(t_px, px * d, vx * d))
+                    readings.append(DriveReading(names[i], px, vx, iq,
+                                                 int(v["MF"]) if status_tick else None,
+                                                 int(v["MO"]) if status_tick else None))
                     # IQ was read when "IQ;" (6 bytes after "TM;") reached the drive
-                    t_iq = t_host + 6 * self.byte_ns[i]
-                    self._buffer(f"/drive{i + 1}/state", now, t_host_ns=int(t_host), tm_us=tm, px_counts=px,
-                                 vx_counts_s=vx, iq_a=iq, t_write_ns=r.t_write_ns, t_done_ns=r.t_done_ns,
-                                 t_px_ns=int(t_px), t_iq_ns=int(t_iq))
+                    t_iq = t_host + 6 * byte_ns
+                    state_rows[i].append((now, int(t_host), tm, px, vx, iq, r.t_write_ns, r.t_done_ns, int(t_px),
+                                          int(t_iq)))
                 if not garbled:
                     garbled = not self._px_consistent(samples)
                 raw = None if garbled else measured_phase_deg(samples[0], samples[1], self.cpr[0])
@@ -603,9 +618,8 @@ class Runner:
                     trim = self.lock.trim_counts_s(err, now, v_nom[1], integrate=traj.done(now))
                 # the repetitive trim cancels a disturbance the estimator does not model: not part of its input
                 u_cmd_deg_s = counts_to_deg(abs(jv[0]) - abs(jv[1]) + rep, self.cpr[0])
-                self._buffer("/phase", now, target_deg=ref, measured_deg=phase, error_deg=err,
-                             trim_counts_s=trim + extra)
-                self._buffer("/phase/raw", now, measured_deg=raw)
+                phase_rows.append((now, ref, phase, err, trim + extra))
+                raw_rows.append((now, raw))
                 checked = state == "dwell" and traj.done(now - PHASE_SETTLE_NS)
                 if checked:
                     err_n += 1
@@ -848,6 +862,8 @@ class Runner:
     def _raise_for(self, results) -> None:
         """A drive's failed line ends the run with a reason that names the drive and the cause."""
         for i, r in enumerate(results):
+            if not isinstance(r, ElmoException):
+                continue  # a good line (every line of almost every tick)
             name = self.cfg.drives[i].name
             if isinstance(r, ElmoConnectionError):
                 raise RunAbort(f"serial loss on {name}: {r.reason}")
@@ -902,6 +918,7 @@ class Runner:
             self._ramp_down(f_cmd, 0.0, rec)
             sent_jv[0] = sent_jv[1] = 0
         text = ", ".join(f"{k} = {v:g}" for k, v in change.items())
+        self._flush_buffers(rec)  # the ramp-down's force data on disk before a wait for the operator
         if self.camp.operator.prompt and not self.yes:
             answer = self.ui.ask(f"set {text}, then press Enter (or type what you set)")
         else:
@@ -913,18 +930,27 @@ class Runner:
         return 0.0, 0.0
 
     # -------------------------------------------------------------- recording helpers
+    def _rows(self, topic: str, fields: tuple[str, ...]) -> list:
+        """The row buffer of ``topic``: append ``(t_ns, value of each of fields...)`` tuples to it."""
+        entry = self._buf.get(topic)
+        if entry is None:
+            entry = self._buf[topic] = (fields, [])
+        elif entry[0] != fields:
+            raise ValueError(f"{topic}: buffered with fields {entry[0]}, now {fields}")
+        return entry[1]
+
     def _buffer(self, topic: str, t_ns: int, **fields: float) -> None:
-        b = self._buf.setdefault(topic, [])
-        b.append((t_ns, fields))
+        self._rows(topic, tuple(fields)).append((t_ns, *fields.values()))
 
     def _flush_buffers(self, rec) -> None:
-        for topic, rows in self._buf.items():
+        if self._fsm_pending:
+            self._write_fsm_pending(rec)
+        for topic, (keys, rows) in self._buf.items():
             if not rows:
                 continue
-            t = np.array([r[0] for r in rows], dtype=np.int64)
-            keys = rows[0][1].keys()
-            cols = {k: np.array([r[1][k] for r in rows]) for k in keys}
-            rec.write_samples(topic, t, cols)
+            cols = list(zip(*rows))
+            t = np.array(cols[0], dtype=np.int64)
+            rec.write_samples(topic, t, {k: np.array(c) for k, c in zip(keys, cols[1:])})
             rows.clear()
 
     def _record_clock_maps(self, rec, now: int) -> None:
@@ -954,17 +980,40 @@ class Runner:
             obj["data"] = data
         rec.write_json("/events", self.clock.now_ns(), obj)
 
-    def _poll_fsm(self, rec) -> None:
+    def _poll_fsm(self, rec, final: bool = False) -> None:
+        """The force sensor's new blocks: range-checked now (every tick), recorded in batches of RECORD_EVERY_S
+        like the telemetry (one write of a tick's ~40 samples cost as much as a write of a thousand); ``final``:
+        everything pending written now."""
         if self.fsm is None:
             return
         try:
             blocks = self.fsm.poll()
         except DaqError as exc:  # an overrun (NI -200279) or a dead DAQ: force data lost -> end the run
+            if final:
+                self._write_fsm_pending(rec)
             raise RunAbort(f"force sensor failed: {type(exc).__name__}: {exc}") from None
-        for b in blocks:
-            rec.write_fsm(b.times_ns(), volts=b.volts, wrench=b.wrench)
+        if blocks:
+            self._fsm_pending.extend(blocks)
         if self.fsm.over_range and not self.fsm_over_range:
             self.fsm_over_range = self.fsm.over_range
+        if self._fsm_pending and (final or self.fsm_over_range
+                                  or self.clock.now_ns() - self._fsm_written_ns >= RECORD_EVERY_S * 1e9):
+            self._write_fsm_pending(rec)
+
+    def _write_fsm_pending(self, rec) -> None:
+        """The pending force-sensor blocks as one block (the same samples, times and values, in order)."""
+        blocks, self._fsm_pending = self._fsm_pending, []
+        self._fsm_written_ns = self.clock.now_ns()
+        if not blocks:
+            return
+        if len(blocks) == 1:
+            b = blocks[0]
+            rec.write_fsm(b.times_ns(), volts=b.volts, wrench=b.wrench)
+            return
+        t = np.concatenate([b.times_ns() for b in blocks])
+        volts = np.concatenate([b.volts for b in blocks], axis=1)
+        wrench = None if blocks[0].wrench is None else np.concatenate([b.wrench for b in blocks], axis=1)
+        rec.write_fsm(t, volts=volts, wrench=wrench)
 
     # -------------------------------------------------------------- shutdown
     def _shutdown_safely(self, rec, fault: bool, reason: str) -> tuple[list[str], bool | None]:
@@ -994,6 +1043,14 @@ class Runner:
                     d.set_echo(True)  # leave the drive as it powers up, for any other tool
                 except ElmoException:
                     pass  # a lost line (said above); the next start-up sets the echo whatever it is
+        if self.fsm is not None and rec is not None:
+            # what the sensor measured since the last tick (the stop included): recorded, then the DAQ stopped
+            try:
+                self._poll_fsm(rec, final=True)
+            except RunAbort:
+                pass  # the DAQ failed: that is why the run ends (or said by the next lines)
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"recording the last force-sensor data failed: {exc}")
         if self.fsm is not None:
             try:
                 self.fsm.stop()

@@ -39,6 +39,8 @@ class SamplePhase:
         self._grid = np.arange(0.0, self.period_us, grid_step_us)
         self.phase_us: float | None = None
         self.contrast: float = 0.0  # scatter reduction of the best phase vs the median phase (diagnostic)
+        # the pieces' sums of the last fit, for the coarse and the fine grid (the same results, computed once)
+        self._coarse, self._fine = PieceCache(), PieceCache()
 
     def sample_tm(self, tm_query_us: float) -> float:
         """TM of the loop sample a query at ``tm_query_us`` reported (mid-period guess until φ is known)."""
@@ -63,7 +65,7 @@ class SamplePhase:
         n = (len(self._tm) // self.chunk) * self.chunk
         tm = np.asarray(self._tm, dtype=np.float64)[-n:]
         px = np.asarray(self._px, dtype=np.float64)[-n:]
-        rss = chunk_rss(tm, px, self._grid, self.period_us, self.chunk)
+        rss = self._coarse.chunk_rss(tm, px, self._grid, self.period_us, self.chunk)
         best = int(np.argmin(rss))
         med = float(np.median(rss))
         self.contrast = med / rss[best] if rss[best] > 0 else float("inf")
@@ -78,7 +80,7 @@ class SamplePhase:
         Its middle is the estimate least likely to assign a query near either edge to the wrong sample."""
         step = float(self._grid[1] - self._grid[0]) if len(self._grid) > 1 else self.period_us
         fine = coarse_us + np.linspace(-step, step, 21)
-        rss = chunk_rss(tm, px, np.mod(fine, self.period_us), self.period_us, self.chunk)
+        rss = self._fine.chunk_rss(tm, px, np.mod(fine, self.period_us), self.period_us, self.chunk)
         best = int(np.argmin(rss))
         tol = 1e-9 * max(1.0, abs(float(rss[best])))
         lo = hi = best
@@ -95,6 +97,54 @@ def chunk_rss(tm_us: np.ndarray, px: np.ndarray, grid_us: np.ndarray, period_us:
 
     The quadratic is fitted on orthogonal polynomials of the centred instants (1, s, s² less its projections),
     so each piece costs a few sums: rss = Σy² − (Σ s·y)²/Σ s² − (Σ q·y)²/Σ q², all centred."""
+    return piece_rss(tm_us, px, grid_us, period_us, chunk).sum(axis=1)
+
+
+class PieceCache:
+    """:func:`chunk_rss` for a sliding window, each piece's column of :func:`piece_rss` computed once: the window
+    moves on by whole pieces between fits (16 samples while it fills), so most pieces were computed at the last
+    fit. Each piece is computed on its own samples alone, so the sums are the very same numbers (the same
+    operations, element by element and piece by piece, in the same order); only the pieces of the last call are
+    kept. One cache per grid."""
+
+    def __init__(self) -> None:
+        self._cols: dict[bytes, np.ndarray] = {}
+        self._grid: bytes | None = None
+
+    def chunk_rss(self, tm_us: np.ndarray, px: np.ndarray, grid_us: np.ndarray, period_us: float,
+                  chunk: int) -> np.ndarray:
+        grid_key = grid_us.tobytes() + np.float64(period_us).tobytes() + chunk.to_bytes(4, "little")
+        if grid_key != self._grid:
+            self._cols, self._grid = {}, grid_key
+        k = len(tm_us) // chunk
+        tm_b, px_b = tm_us.tobytes(), px.tobytes()
+        w_tm, w_px = tm_us.itemsize * chunk, px.itemsize * chunk
+        keys = [tm_b[j * w_tm:(j + 1) * w_tm] + px_b[j * w_px:(j + 1) * w_px] for j in range(k)]
+        old = self._cols
+        missing = [j for j, key in enumerate(keys) if key not in old]
+        per = np.empty((len(grid_us), k))  # C order, as piece_rss's result: the same sum over axis 1
+        if missing:
+            idx = np.concatenate([np.arange(j * chunk, (j + 1) * chunk) for j in missing])
+            fresh = piece_rss(tm_us[idx], px[idx], grid_us, period_us, chunk)
+            for c, j in enumerate(missing):
+                per[:, j] = fresh[:, c]
+        new: dict[bytes, np.ndarray] = {}
+        for j, key in enumerate(keys):
+            col = old.get(key)
+            if col is None:
+                col = new.get(key)
+                if col is None:
+                    col = per[:, j].copy()
+            else:
+                per[:, j] = col
+            new[key] = col
+        self._cols = new
+        return per.sum(axis=1)
+
+
+def piece_rss(tm_us: np.ndarray, px: np.ndarray, grid_us: np.ndarray, period_us: float, chunk: int) -> np.ndarray:
+    """The residual sum of squares of each piece (columns) for each candidate phase (rows): :func:`chunk_rss`
+    before the sum over the pieces. Shape ``(len(grid_us), len(tm_us) // chunk)``, C order."""
     s = tm_us[None, :] - np.mod(tm_us[None, :] - grid_us[:, None], period_us)  # (G, n) sample instants
     s = s.reshape(len(grid_us), -1, chunk)
     s = s - s.mean(axis=2, keepdims=True)
@@ -110,4 +160,4 @@ def chunk_rss(tm_us: np.ndarray, px: np.ndarray, grid_us: np.ndarray, period_us:
         qy = (q * yc).sum(axis=2)
         syy = (yc * yc).sum(axis=2)
         rss = np.where((sxx > 0) & (qq > 0), syy - sxy**2 / sxx - qy**2 / qq, np.inf)
-    return rss.sum(axis=1)
+    return rss
