@@ -3,7 +3,8 @@ coupled plant (rig.model), the simulated DAQ at 5 kHz read in 50 ms blocks, and 
 
 Prints: (1) virtual-clock mode -- how many times faster than real time (target >= 10x) and the cost per loop
 step, from the process CPU time (``time.process_time``: robust on a shared machine; the wall-clock figure is
-printed too), and a breakdown (core alone, + DAQ, + truth; and the general per-step path for comparison);
+printed too), and a breakdown (core alone, + DAQ, + truth; and the general per-step path for comparison), the fixed
+CPU per DAQ pull and per batch-runner call;
 (2) wall-clock mode -- how far the simulation lags behind real time (target < 1 ms) right after
 each 50 ms DAQ block is read (median and max over 100 blocks by default), and the CPU share the simulation
 takes while it keeps real time.
@@ -90,6 +91,49 @@ def breakdown(sim_s: float) -> None:
           f"               (general per-step path instead of the fused batch runner: {gen:.1f} us/step)")
 
 
+def per_call() -> None:
+    """Fixed costs per call, CPU: one non-blocking DAQ pull (``read_available``, the plant moved on by a runner
+    tick of 7.5 ms or by a 50 ms block: the runner's virtual-clock polls), and one batch-runner call (``run(1)``
+    minus a step of ``run(200)``; a sweep calls it once per runtime event, ~2-5 steps at a time)."""
+    for cadence_s, n in ((0.0075, 1500), (0.05, 300)):
+        clock = VirtualClock()
+        rig = make(clock, None)
+        src = rig.daq_source()
+        src.start()
+        src.read_block(250)
+        rt = rig.runtime
+        cpu = 0.0
+        samples = 0
+        for _ in range(n):
+            clock.sleep(cadence_s)
+            with rt.lock:  # the plant moved on first (as the runner's serial traffic does); not counted
+                rt.run_events(clock.now_ns())
+                rt.advance_to(clock.now_ns())
+            c0 = time.process_time()
+            b = src.read_available()
+            cpu += time.process_time() - c0
+            samples += b.n if b is not None else 0
+        rig.close()
+        print(f"DAQ pull:      read_available every {cadence_s * 1e3:g} ms ({samples / n:.0f} samples): "
+              f"{cpu / n * 1e6:.0f} us CPU per pull")
+    rig = make(VirtualClock(), None)
+    rt = rig.runtime
+    rt.advance_to(rt.t_ns + 4000 * rt.period_ns)
+    run = rt._batch()
+
+    def per(steps: int, calls: int) -> float:
+        c0 = time.process_time()
+        for _ in range(calls):
+            run(steps, rt.dt_s)
+        return (time.process_time() - c0) / calls
+
+    one, many = per(1, 20000), per(200, 300)
+    step = (many - one) / 199
+    rig.close()
+    print(f"batch runner:  {step * 1e6:.2f} us CPU per step, {(one - step) * 1e6:.2f} us fixed per call "
+          f"(state load/store, checks)")
+
+
 def wall(sim_s: float) -> None:
     rig = make(RealClock(), None)
     src = rig.daq_source()
@@ -118,6 +162,7 @@ def main() -> None:
           f"Python {sys.version.split()[0]}")
     virtual(sim_s)
     breakdown(min(sim_s, 5.0))
+    per_call()
     wall(min(sim_s, 5.0))
 
 

@@ -107,6 +107,21 @@ def _install_timers():
                 continue
             setattr(klass, m, wrap(comp, raw))
             undo.append((klass, m, raw))
+    # the fused batch runner is a generated function the runtime's advance_to calls directly (not through
+    # _run_steps): time the runner each runtime builds as the sim core too
+    rt_cls = importlib.import_module("sim_backends.runtime").SimRuntime
+    raw_batch = rt_cls.__dict__["_batch"]
+
+    def timed_batch(self):
+        run = raw_batch(self)
+        if run is not None and not getattr(run, "_timed", False):
+            run = wrap("sim core (servo + plant steps)", run)
+            run._timed = True
+            self._batch_runner = run
+        return run
+
+    rt_cls._batch = timed_batch
+    undo.append((rt_cls, "_batch", raw_batch))
     # in_waiting is a property of the handler
     ser = importlib.import_module("sim_backends.serial_handlers.protocol_elmosim").Serial
     prop = ser.__dict__["in_waiting"]

@@ -32,6 +32,7 @@ to ``Servo.step`` x 2 + :meth:`CoupledPlant.step` (tests/sim_core/test_batch_run
 from __future__ import annotations
 
 import math
+import struct as _struct
 import threading
 from typing import Iterable, Sequence
 
@@ -147,6 +148,37 @@ class PlantTables:
     def reaction_wrench(self, phi: np.ndarray, dphi: np.ndarray, ddphi: np.ndarray) -> np.ndarray:
         """The model's reaction wrench (n, 6) at the FSM origin for (n, 2) states (= ``RigModel.reaction_wrench``
         without aero loads, to ~1e-12 relative)."""
+        return self.side_loads(phi, dphi, ddphi) @ self._mix
+
+    def side_loads_t(self, rows_t: np.ndarray) -> np.ndarray:
+        """:meth:`side_loads` for history rows given transposed, ``rows_t`` (8, m) contiguous (``COLS`` order),
+        side-major: ``(Fy, Fz, Mx)`` of side 1 for every row, then of side 2, as (3, 2m). Fewer numpy calls than
+        :meth:`side_loads` (no strided copies, divmod for floor and fraction), the
+        same values: the same Horner and combination, element by element (the DAQ's pull; a call costs ~1 us
+        whatever its size; pinned by tests/sim_core/test_daq_pull.py)."""
+        xs = rows_t[0:2].reshape(-1) - self.phi0
+        xs *= self.inv_h
+        k, t = np.divmod(xs, 1.0)  # floor(xs) and xs - floor(xs), both exact
+        ki = k.astype(np.intp)
+        ki %= self.n  # (not take's mode="wrap": ~30x slower for indices many turns out)
+        c = self._wrench_q.take(ki, axis=2)  # (4, 9, 2m)
+        v = c[3] * t
+        v += c[2]
+        v *= t
+        v += c[1]
+        v *= t
+        v += c[0]
+        w = rows_t[2:4].reshape(-1)
+        f = v[3:6] * rows_t[4:6].reshape(-1)
+        f += v[0:3]
+        v = v[6:9]
+        v *= w * w
+        f += v
+        return f
+
+    def side_loads(self, phi: np.ndarray, dphi: np.ndarray, ddphi: np.ndarray) -> np.ndarray:
+        """Per side ``(Fy1, Fz1, Mx1, Fy2, Fz2, Mx2)`` (n, 6) for (n, 2) states: the reaction wrench is this
+        times ``_mix`` (a linear map, so the DAQ folds it into its volts matrix)."""
         phi = np.asarray(phi, dtype=float).reshape(-1, 2)
         n = phi.shape[0]
         # Horner as in _eval (same operations per element), on the (4, 9, m) layout
@@ -165,7 +197,7 @@ class PlantTables:
         w = np.asarray(dphi, dtype=float).reshape(-1)
         dd = np.asarray(ddphi, dtype=float).reshape(-1)
         f = v[0:3] + v[3:6] * dd + v[6:9] * (w * w)  # (3, 2n): Fy, Fz, Mx per row and side
-        return f.T.reshape(n, 6) @ self._mix
+        return f.T.reshape(n, 6)
 
 _tables_by_params: dict = {}
 _TABLES_KEEP = 8  # ~4.5 MB each
@@ -365,6 +397,21 @@ class StateHistory:
                 self._trim()
 
 
+_PACK_MAX = 1 << 16  # floats per struct.pack_into call (its arguments are a tuple of that many)
+
+
+def _floats_to_array(flat: list) -> np.ndarray:
+    """A list of floats as a float64 array: ``np.array(flat, dtype=float)``'s values (IEEE doubles, exactly),
+    ~3x faster -- ``struct.pack_into`` writes them straight into the array's buffer, where numpy would inspect
+    every element's type first."""
+    n = len(flat)
+    out = np.empty(n)
+    for i in range(0, n, _PACK_MAX):
+        part = flat[i:i + _PACK_MAX] if n > _PACK_MAX else flat
+        _struct.pack_into(f"{len(part)}d", out, i * 8, *part)
+    return out
+
+
 class HistoryReader:
     def __init__(self, hist: StateHistory, pos: int) -> None:
         self.hist = hist
@@ -385,8 +432,7 @@ class HistoryReader:
             first = self.pos
             self.pos = max(self.pos, end)
             h._trim()
-        arr = np.array(flat, dtype=float).reshape(-1, w)
-        return first, arr
+        return first, _floats_to_array(flat).reshape(-1, w)
 
     def close(self) -> None:
         self.hist._close(self)
@@ -530,7 +576,8 @@ class CoupledPlant:
 
 # ---------------------------------------------------------------------------------------------- fused batches
 _BATCH_TEMPLATE = '''\
-def run(n_req, dts, *, {defaults}):
+def _make_run({defaults}):
+  def run(n_req, dts):
     sv0 = servos[0]
     sv1 = servos[1]
     if (sv0.rec_on or sv1.rec_on or plant._backlash or plant._plant_fx is not fx_list or len(fx_list) != n_fx
@@ -596,6 +643,7 @@ def run(n_req, dts, *, {defaults}):
     currents[0] = i1
     currents[1] = i2
     return m
+  return run
 '''
 
 
@@ -612,6 +660,14 @@ def make_batch_runner(plant: "CoupledPlant", servos: Sequence, currents: list):
     from sim_backends.effects import CoulombFriction, ViscousFriction
     from sim_backends.whistle import servo as sv_mod
 
+    from sim_backends.effects import Effect
+
+    def axes(j: int, e) -> str:
+        # Effect._axes inlined (a static method: (axis in (0, 1), axis in (0, 2))) unless a subclass has its own
+        if getattr(type(e), "_axes", None) is Effect.__dict__["_axes"].__func__:
+            return f"ax_{j} = e{j}.axis\nax1_{j} = ax_{j} in (0, 1)\nax2_{j} = ax_{j} in (0, 2)"
+        return f"ax1_{j}, ax2_{j} = e{j}._axes(e{j}.axis)"
+
     fx_list = plant._plant_fx
     fx_load, fx_step = [], []
     ns: dict = {}
@@ -620,12 +676,11 @@ def make_batch_runner(plant: "CoupledPlant", servos: Sequence, currents: list):
         func = getattr(f, "__func__", None)
         if func is CoulombFriction.torques:
             fx_load += [f"e{j} = fx_list[{j}].__self__", f"fc{j}, ws{j} = e{j}.torque_nm, e{j}.smoothing_rad_s",
-                        f"ax1_{j}, ax2_{j} = e{j}._axes(e{j}.axis)"]
+                        axes(j, e)]
             fx_step += [f"q1 += -fc{j} * _tanh(w1 / ws{j}) if ax1_{j} else 0.0",
                         f"q2 += -fc{j} * _tanh(w2 / ws{j}) if ax2_{j} else 0.0"]
         elif func is ViscousFriction.torques:
-            fx_load += [f"e{j} = fx_list[{j}].__self__", f"vc{j} = e{j}.coefficient_nms_rad",
-                        f"ax1_{j}, ax2_{j} = e{j}._axes(e{j}.axis)"]
+            fx_load += [f"e{j} = fx_list[{j}].__self__", f"vc{j} = e{j}.coefficient_nms_rad", axes(j, e)]
             fx_step += [f"q1 += -vc{j} * w1 if ax1_{j} else 0.0", f"q2 += -vc{j} * w2 if ax2_{j} else 0.0"]
         else:
             fx_load += [f"f{j} = fx_list[{j}]"]
@@ -640,13 +695,16 @@ def make_batch_runner(plant: "CoupledPlant", servos: Sequence, currents: list):
     ns.update(own_heun=plant._heun, servos=list(servos), plant=plant, currents=currents, fx_list=fx_list,
               n_fx=len(fx_list), _floor=math.floor, _sqrt=math.sqrt, _tanh=math.tanh,
               MF_POSITION_ERROR=sv_mod.codes.MF_POSITION_ERROR, MF_SPEED_ERROR=sv_mod.codes.MF_SPEED_ERROR)
+    # every constant a closure cell of ``run`` (LOAD_DEREF, as fast as a local, and unlike keyword defaults
+    # nothing to copy per call: the runner is called once per runtime event, ~5 steps at a time in a sweep)
     src = _BATCH_TEMPLATE.format(
-        defaults=", ".join(f"{k}={k}" for k in ns),  # every constant a local (LOAD_FAST, not LOAD_GLOBAL)
+        defaults=", ".join(ns),
         load0=ind(sv_mod.load_source(0), 4), load1=ind(sv_mod.load_source(1), 4),
         store0=ind(sv_mod.store_source(0), 4), store1=ind(sv_mod.store_source(1), 4),
         step0=ind(sv_mod.step_source(0), 8), step1=ind(sv_mod.step_source(1), 8),
         fx_load=ind("\n".join(fx_load), 4), fx_step=ind("\n".join(fx_step), 8), heun=ind(HEUN_SOURCE, 8))
+    consts = dict(ns)
     exec(compile(src, "<sim_backends.coupled batch runner>", "exec"), ns)
-    run = ns["run"]
+    run = ns["_make_run"](**consts)
     run.source = src
     return run

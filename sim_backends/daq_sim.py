@@ -19,15 +19,18 @@ from __future__ import annotations
 import math
 import socket
 import threading
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 from drivers.fsm.daq import DaqBlock, DaqError, DaqOverrun, DaqSourceBase, DaqTimeout, block_t0_ns
-from drivers.fsm.daq_socket import BlockRechunker, encode_block
+from drivers.fsm.daq_socket import encode_block
 
 MAX_RATE_HZ = 41667.0
+NOISE_BLOCK = 4096
+"""Samples of noise drawn at a time (``SimDaqSource._noise``)."""
 
 
 @dataclass
@@ -66,6 +69,65 @@ def realistic_offsets_v(seed: int, sigma_v: float = 0.01) -> tuple[float, ...]:
     """Six amplifier offsets drawn from the seed (rms ``sigma_v``)."""
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xDA0])
     return tuple(float(x) for x in rng.normal(0.0, sigma_v, 6))
+
+
+class _SampleBuffer:
+    """The source's FIFO of generated samples: ``drivers.fsm.daq_socket.BlockRechunker``'s ``push`` / ``pop`` / ``_contiguous``
+    for the simulator's stream, which is contiguous by construction (so the count is kept, not recomputed),
+    and a block popped whole is handed out as it is (no copy)."""
+
+    def __init__(self, t0_ns: int, rate_hz: float) -> None:
+        self._blocks: deque[DaqBlock] = deque()
+        self._offset = 0  # samples of _blocks[0] already consumed
+        self._n = 0  # samples buffered
+        self._t0_ns = t0_ns
+        self._rate_hz = rate_hz
+
+    def push(self, block: DaqBlock) -> None:
+        n = block.volts.shape[1]
+        if n:
+            if self._blocks:
+                last = self._blocks[-1]
+                if block.first_index != last.first_index + last.volts.shape[1]:
+                    raise DaqError("simulated DAQ: internal error, a generated block does not follow the last one")
+            self._blocks.append(block)
+            self._n += n
+
+    def _contiguous(self) -> int:
+        return self._n
+
+    def pop(self, n: int, partial: bool = False) -> DaqBlock | None:
+        if self._n < n:
+            if not (partial and self._n):
+                return None
+            n = self._n
+        blocks = self._blocks
+        b = blocks[0]
+        off = self._offset
+        bn = b.volts.shape[1]
+        self._n -= n
+        if off == 0 and bn == n:
+            blocks.popleft()
+            return b
+        first_index = b.first_index + off
+        if bn - off > n:
+            volts = b.volts[:, off:off + n]
+            self._offset = off + n
+        else:
+            parts, need = [], n
+            while need:
+                b = blocks[0]
+                bn = b.volts.shape[1]
+                take = min(need, bn - self._offset)
+                parts.append(b.volts[:, self._offset:self._offset + take])
+                need -= take
+                self._offset += take
+                if self._offset == bn:
+                    blocks.popleft()
+                    self._offset = 0
+            volts = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
+        return DaqBlock(t0_ns=block_t0_ns(self._t0_ns, first_index, self._rate_hz), rate_hz=self._rate_hz,
+                        volts=volts, first_index=first_index)
 
 
 class SimDaqSource(DaqSourceBase):
@@ -127,12 +189,35 @@ class SimDaqSource(DaqSourceBase):
         self._period = float(self.rt.period_ns)
         self._dt_sample_ns = 1e9 / self.rate_hz
         self._rng = np.random.default_rng([int(self.config.seed) & 0xFFFFFFFF, 0x5DA0])
+        self._noise_buf = np.zeros((6, 0))
+        self._noise_pos = 0
         self._next = 0  # next sample index to generate
-        self._tw = np.zeros(0)  # row times (ns since t0) of the buffered wrench rows
-        self._W = np.zeros((0, 6))
-        self._chunks = BlockRechunker()
+        # the buffered plant rows: their times (ns since t0) and their load in volts space, (6, rows)
+        self._tw = np.zeros(0)
+        self._UT = np.zeros((6, 0))
+        self._setup_rows_to_volts()
+        self._chunks = _SampleBuffer(self.t0_ns, self.rate_hz)
         self._last_end = 0
         self._pending_lost = 0
+
+    def _setup_rows_to_volts(self) -> None:
+        """The linear maps of a pull (see :meth:`_pull`): rows -> per-side loads -> volts, folded."""
+        from sim_backends.coupled import CoupledPlant
+        from sim_backends.effects import PlantEffect
+
+        plant = self.plant
+        A = self._to_volts
+        extra = any(type(e).wrench_extra is not PlantEffect.wrench_extra for e in plant.effects.plant)
+        self._fast_rows = (isinstance(plant, CoupledPlant) and not extra and "wrench_of" not in vars(plant)
+                           and type(plant).wrench_of is CoupledPlant.wrench_of)
+        # U = W A^T per row; on the tables W = side_loads @ mix, so U^T = (mix A^T)^T side_loads^T
+        self._side_to_u_t = np.ascontiguousarray((plant.tables._mix @ A.T).T) if self._fast_rows else None
+        self._row_to_u = np.ascontiguousarray(A.T)
+        c = A @ self.setup_wrench  # the setup weight in volts
+        self._sensor_fx = list(self.effects.sensor)
+        if not self._sensor_fx:
+            c = c + self._offsets[:, 0]  # nothing between the weight and the offsets: one addition
+        self._const_v = np.ascontiguousarray(c[:, None])
 
     def _stop(self) -> None:
         if self._reader is not None:
@@ -141,46 +226,101 @@ class SimDaqSource(DaqSourceBase):
 
     # ------------------------------------------------------------------ generation
     def _pull(self) -> None:
-        """Turn new plant rows into samples (all samples whose physics time is covered by the rows)."""
+        """Turn new plant rows into samples (all samples whose physics time is covered by the rows).
+
+        One pull is a few dozen rows and samples, so it is written for few numpy calls (each costs ~1 us
+        whatever its size): the rows go to volts space at once (``U = W A^T``; on the plant's tables the
+        wrench's own mixing matrix is folded in), and the samples are interpolated between rows in that space
+        (all six channels with one index look-up) -- linear maps commute with the linear interpolation, so
+        the volts equal ``A (interp(W) + setup) + offsets`` to rounding (~1e-15 relative; pinned against the
+        per-component ``np.interp`` reference in tests/sim_core)."""
         first, rows = self._reader.take()
         if self._reader.lost:
             self._pending_lost += self._reader.lost
             self._reader.lost = 0
-        if rows.shape[0]:
-            tw = (first - self._k0 + np.arange(rows.shape[0])) * self._period
-            W = self.plant.wrench_of(rows[:, 0:2], rows[:, 2:4], rows[:, 4:6])
-            self._tw = np.concatenate([self._tw, tw])
-            self._W = np.concatenate([self._W, W])
-        if not self._tw.size:
+        m = rows.shape[0]
+        if m:
+            n0 = first - self._k0
+            # the rows' times, and one more: a pad row (a copy of the last) one step later, so every sample up
+            # to the last row has a row after it (no index clamping) and one exactly on the last row gets its
+            # value exactly, whichever pull it comes in (as with np.interp)
+            tw = np.arange(n0, n0 + m + 1) * self._period
+            if self._fast_rows:  # (Fy, Fz, Mx) per side, side-major (3, 2m) -> (6, m) -> volts space
+                f = self.plant.tables.side_loads_t(np.ascontiguousarray(rows.T))
+                UT = self._side_to_u_t @ f.reshape(3, 2, m).transpose(1, 0, 2).reshape(6, m)
+            else:
+                UT = (self.plant.wrench_of(rows[:, 0:2], rows[:, 2:4], rows[:, 4:6]) @ self._row_to_u).T
+            if self._tw.size:
+                self._tw = np.concatenate((self._tw[:-1], tw))
+                self._UT = np.concatenate((self._UT[:, :-1], UT, UT[:, -1:]), axis=1)
+            else:
+                self._tw = tw
+                self._UT = np.concatenate((UT, UT[:, -1:]), axis=1)
+        tw = self._tw
+        r = tw.size - 1  # real rows
+        if r <= 0:
             return
-        t_cover = self._tw[-1]
+        t_cover = tw[r - 1]
         # samples j with j*dts - delay <= t_cover
         j_end = int(math.floor((t_cover + self._delay_ns) / self._dt_sample_ns + 1e-9)) + 1
-        if j_end <= self._next:
+        j0 = self._next
+        if j_end <= j0:
             return
-        j = np.arange(self._next, j_end)
-        t_rel = j * self._dt_sample_ns
+        t_rel = np.arange(j0, j_end) * self._dt_sample_ns
         s = t_rel - self._delay_ns
-        W = np.empty((j.size, 6))
-        for c in range(6):
-            W[:, c] = np.interp(s, self._tw, self._W[:, c])
-        W += self.setup_wrench
-        V = self._to_volts @ W.T
-        t_s = t_rel * 1e-9
-        for e in self.effects.sensor:
-            V = e.apply_volts(V, t_s)
-        V = V + self._offsets
+        UT = self._UT
+        # linear interpolation between rows, all channels at once: V = lo + (hi - lo) frac, frac in [0, 1)
+        # (a numpy call costs ~1 us whatever its size, np.clip ~10 us: the clamps only where needed)
+        idx = tw.searchsorted(s, "right")
+        idx -= 1
+        before = s[0] < tw[0]  # samples before the first row (the first pull, with a DAQ delay): row 0's value
+        if before:
+            np.maximum(idx, 0, out=idx)
+        t_lo = tw.take(idx)
+        frac = s - t_lo
+        idx += 1
+        frac /= tw.take(idx) - t_lo
+        if before:
+            np.maximum(frac, 0.0, out=frac)
+        V = UT.take(idx, axis=1)
+        idx -= 1
+        lo = UT.take(idx, axis=1)
+        V -= lo
+        V *= frac
+        V += lo
+        V += self._const_v
+        if self._sensor_fx:
+            t_s = t_rel * 1e-9
+            for e in self._sensor_fx:
+                V = e.apply_volts(V, t_s)
+            V = V + self._offsets
         if self.config.noise_v > 0:
-            V = V + self.config.noise_v * self._rng.standard_normal((j.size, 6)).T
-        self._chunks.push(DaqBlock(t0_ns=block_t0_ns(self.t0_ns, self._next, self.rate_hz), rate_hz=self.rate_hz,
-                                   volts=V, first_index=self._next))
+            V += self._noise(j_end - j0)
+        self._chunks.push(DaqBlock(t0_ns=block_t0_ns(self.t0_ns, j0, self.rate_hz), rate_hz=self.rate_hz,
+                                   volts=V, first_index=j0))
         self._next = j_end
         # keep the rows still needed for interpolation (the next sample's physics time minus one row)
-        s_next = self._next * self._dt_sample_ns - self._delay_ns
-        keep = max(0, int(np.searchsorted(self._tw, s_next, side="right")) - 2)
-        if keep:
-            self._tw = self._tw[keep:]
-            self._W = self._W[keep:]
+        s_next = j_end * self._dt_sample_ns - self._delay_ns
+        keep = min(int(tw.searchsorted(s_next, "right")) - 2, r - 1)
+        if keep > 0:
+            self._tw = tw[keep:]
+            self._UT = UT[:, keep:]
+
+    def _noise(self, m: int) -> np.ndarray:
+        """The next ``m`` samples' noise (6, m) [V]: ``noise_v * standard_normal``, drawn ``NOISE_BLOCK`` samples
+        at a time (the noise does not depend on the plant, so it can be drawn ahead; the generator's stream is
+        the same whether drawn in one call or in many, so the values equal per-pull draws exactly)."""
+        buf, pos = self._noise_buf, self._noise_pos  # buf: (6, block), channels contiguous like the volts
+        if pos + m <= buf.shape[1]:
+            self._noise_pos = pos + m
+            return buf[:, pos:pos + m]
+        rest = buf[:, pos:]
+        need = m - rest.shape[1]
+        z = self._rng.standard_normal((max(NOISE_BLOCK, need), 6))
+        self._noise_buf = np.ascontiguousarray((self.config.noise_v * z).T)
+        self._noise_pos = need
+        fresh = self._noise_buf[:, :need]
+        return np.concatenate((rest, fresh), axis=1) if rest.shape[1] else fresh
 
     def _time_needed_ns(self, last_index: int) -> int:
         """Runtime time at which sample ``last_index`` can be generated."""

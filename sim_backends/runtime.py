@@ -58,6 +58,7 @@ class SimRuntime:
         self._currents = [0.0] * plant.n_axes
         self._hooks: list[Callable[["SimRuntime"], None]] = []  # every step
         self._periodic: list[list] = []  # [fn, every_steps, next due step count]
+        self._periodic_due = 1 << 62  # the earliest next due step count of _periodic (cached)
         # timed events (bytes reaching a drive): processed in true-time order across all drives
         self._events: list[tuple[int, int, Callable[[int], None]]] = []
         self._seq = itertools.count()
@@ -138,6 +139,7 @@ class SimRuntime:
                 self._hooks.append(fn)
             else:
                 self._periodic.append([fn, every, self.steps + every])
+                self._update_periodic_due()
 
     def remove_step_hook(self, fn: Callable[["SimRuntime"], None]) -> None:
         """Remove a hook added by :meth:`add_step_hook` (ValueError if it is not registered)."""
@@ -148,6 +150,7 @@ class SimRuntime:
             for i, entry in enumerate(self._periodic):
                 if entry[0] == fn:
                     del self._periodic[i]
+                    self._update_periodic_due()
                     return
             raise ValueError("remove_step_hook: that hook is not registered")
 
@@ -160,21 +163,38 @@ class SimRuntime:
             return  # not a whole period on (self.t_ns only grows: a stale read can only say "go on")
         with self.lock:
             n = (int(t_ns) - self.t_ns) // self.period_ns
+            if not self._periodic and not self._hooks:
+                # the common case (a runtime event every few steps in a sweep): straight to the batch runner
+                run = self._batch_runner if self._batch_tried else self._batch()
+                if run is not None:
+                    m = run(n, self.dt_s)
+                    if m > 0:
+                        self.t_ns += m * self.period_ns
+                        self.steps += m
+                        n -= m
+                    if n <= 0:
+                        return
             while n > 0:
                 m = n
                 periodic = self._periodic
                 if periodic:
-                    due = min(e[2] for e in periodic) - self.steps
+                    due = self._periodic_due - self.steps
                     if due < m:
                         m = max(1, due)
                 self._run_steps(m)
                 n -= m
                 if periodic:
                     k = self.steps
-                    for entry in list(periodic):
-                        if entry[2] <= k:
-                            entry[2] = k + entry[1]
-                            entry[0](self)
+                    if self._periodic_due <= k:
+                        for entry in list(periodic):
+                            if entry[2] <= k:
+                                entry[2] = k + entry[1]
+                                entry[0](self)
+                        self._update_periodic_due()
+
+    def _update_periodic_due(self) -> None:
+        """Cache the step count at which the next periodic hook falls due (``advance_to`` reads it)."""
+        self._periodic_due = min((e[2] for e in self._periodic), default=1 << 62)
 
     _batch_runner = None  # built on first use by _batch (class default: none yet)
     _batch_tried = False
@@ -197,7 +217,7 @@ class SimRuntime:
         which a drive's BT timer falls due, and batches it does not cover (a recorder running), take the
         general path."""
         if not self._hooks:
-            run = self._batch()
+            run = self._batch_runner if self._batch_tried else self._batch()
             if run is not None:
                 dt = self.dt_s
                 period = self.period_ns

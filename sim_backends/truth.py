@@ -73,12 +73,14 @@ class TruthRecorder:
         first, rows = self._reader.take()
         if not rows.shape[0]:
             return
-        k = first + np.arange(rows.shape[0])
-        sel = (k - self._k0) % self.decimate == 0
-        rows, k = rows[sel], k[sel]
-        if not rows.shape[0]:
+        # the kept steps k (k - k0 a multiple of decimate), by slicing: no index arrays, no mask
+        off = (-(first - self._k0)) % self.decimate
+        rows = rows[off::self.decimate]
+        m = rows.shape[0]
+        if not m:
             return
-        t_s = (self._t_k0 + (k - self._k0) * float(self.rt.period_ns)) * 1e-9
+        k_rel = np.arange(first - self._k0 + off, first - self._k0 + off + m * self.decimate, self.decimate)
+        t_s = (self._t_k0 + k_rel * float(self.rt.period_ns)) * 1e-9
         W = self.plant.wrench_of(rows[:, 0:2], rows[:, 2:4], rows[:, 4:6])
         self._parts.append(np.column_stack([t_s, rows[:, 0:4], rows[:, 6:8], W]))
 
