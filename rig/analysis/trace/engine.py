@@ -91,7 +91,9 @@ def trace_residual(y: np.ndarray, y_fixed: np.ndarray | None, nominal: list[Cand
             break
         top = min(g for g, _ in scored)
         # parsimony: among candidates within `tie` of the best held-out error, the one with fewest coefficients
-        near = [(c.k, g, i) for i, (g, c) in enumerate(scored) if g <= top + tie * (cv_cur - top)]
+        # (the band is empty, not negative, when every candidate makes the held-out error worse: the best one is
+        # then taken and refused by the gain rule below)
+        near = [(c.k, g, i) for i, (g, c) in enumerate(scored) if g <= top + tie * max(cv_cur - top, 0.0)]
         _, best_cv, ib = min(near)
         best = scored[ib][1]
         gain = 1.0 - best_cv / cv_cur
