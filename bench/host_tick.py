@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import importlib
 import pstats
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from exclusive_timers import ExclusiveTimers  # bench/ is the script folder
 
 CAMPAIGN = {
     "name": "host_tick",
@@ -50,51 +51,6 @@ TIMED = [
 ]
 
 
-def _install(totals: dict):
-    stack: list[list] = []  # [component, child seconds]
-    clock = time.thread_time
-    undo = []
-
-    def wrap(comp, fn):
-        def timed(*a, **k):
-            frame = [comp, 0.0]
-            stack.append(frame)
-            t0 = clock()
-            try:
-                return fn(*a, **k)
-            finally:
-                el = clock() - t0
-                stack.pop()
-                totals[comp] = totals.get(comp, 0.0) + el - frame[1]
-                totals["calls"] = totals.get("calls", 0) + 1
-                if stack:
-                    stack[-1][1] += el
-        return timed
-
-    for comp, mod, cls, names in TIMED:
-        owner = importlib.import_module(mod)
-        if cls is not None:
-            owner = getattr(owner, cls)
-        for name in names:
-            if cls is None:
-                raw = getattr(owner, name, None)
-                if raw is not None:
-                    setattr(owner, name, wrap(comp, raw))
-                    undo.append((owner, name, raw))
-                continue
-            raw = next((k.__dict__[name] for k in owner.__mro__ if name in k.__dict__), None)
-            if raw is None:
-                continue
-            setattr(owner, name, property(wrap(comp, raw.fget), raw.fset) if isinstance(raw, property)
-                    else wrap(comp, raw))
-            undo.append((owner, name, owner.__dict__.get(name, raw)))
-
-    def restore():
-        for owner, name, raw in undo:
-            setattr(owner, name, raw)
-    return restore
-
-
 def run_once(profile: bool = False):
     from rig.campaign import expand
     from rig.cli.run_cmds import experiment_file
@@ -104,11 +60,12 @@ def run_once(profile: bool = False):
 
     rig = load_rig(experiment_file("sim_rig.yaml"))
     camp = parse_campaign(CAMPAIGN)
-    totals: dict = {}
+    timers = ExclusiveTimers()
+    totals = timers.totals
     with tempfile.TemporaryDirectory() as tmp:
         session = open_session(rig)
         runner = Runner(session, camp, expand(camp), Path(tmp) / "run.mcap", yes=True)
-        restore = _install(totals)
+        timers.patch_all(TIMED)
         loop = runner._loop
 
         def timed_loop(*a, **k):  # the loop alone (start-up checks, recorder set-up and shutdown excluded)
@@ -131,7 +88,8 @@ def run_once(profile: bool = False):
                 prof.disable()
             main = time.thread_time() - t0
         finally:
-            restore()
+            timers.restore()
+        totals["calls"] = timers.calls
     return res, runner.n_ticks, main, totals, prof
 
 

@@ -28,6 +28,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from exclusive_timers import ExclusiveTimers  # bench/ is the script folder
+
 # component of each function, by file (first match wins); the simulator core's step loop is the runtime's
 # `_run_steps` (everything it calls is in the core files below)
 COMPONENTS: list[tuple[str, tuple[str, ...]]] = [
@@ -77,36 +79,8 @@ def _install_timers():
     """Wrap the TIMED methods with exclusive timers; returns (totals dict, undo function)."""
     import importlib
 
-    totals: dict[str, float] = {}
-    stack: list[list] = []  # [component, child seconds]
-    clock = time.thread_time
-    undo = []
-
-    def wrap(comp, fn):
-        def timed(*a, **k):
-            frame = [comp, 0.0]
-            stack.append(frame)
-            t0 = clock()
-            try:
-                return fn(*a, **k)
-            finally:
-                el = clock() - t0
-                stack.pop()
-                totals[comp] = totals.get(comp, 0.0) + el - frame[1]
-                if stack:
-                    stack[-1][1] += el
-        return timed
-
-    for comp, mod, cls, methods in TIMED:
-        klass = getattr(importlib.import_module(mod), cls)
-        for m in methods:
-            raw = klass.__dict__.get(m)
-            if raw is None:
-                continue
-            if isinstance(raw, property):
-                continue
-            setattr(klass, m, wrap(comp, raw))
-            undo.append((klass, m, raw))
+    timers = ExclusiveTimers()
+    timers.patch_all(TIMED, inherited=False)
     # the fused batch runner is a generated function the runtime's advance_to calls directly (not through
     # _run_steps): time the runner each runtime builds as the sim core too
     rt_cls = importlib.import_module("sim_backends.runtime").SimRuntime
@@ -115,23 +89,20 @@ def _install_timers():
     def timed_batch(self):
         run = raw_batch(self)
         if run is not None and not getattr(run, "_timed", False):
-            run = wrap("sim core (servo + plant steps)", run)
+            run = timers.wrap("sim core (servo + plant steps)", run)
             run._timed = True
             self._batch_runner = run
         return run
 
     rt_cls._batch = timed_batch
-    undo.append((rt_cls, "_batch", raw_batch))
     # in_waiting is a property of the handler
     ser = importlib.import_module("sim_backends.serial_handlers.protocol_elmosim").Serial
-    prop = ser.__dict__["in_waiting"]
-    ser.in_waiting = property(wrap("transport (wire + handler + runtime events)", prop.fget))
-    undo.append((ser, "in_waiting", prop))
+    timers.patch("transport (wire + handler + runtime events)", ser, "in_waiting", inherited=False)
 
     def restore():
-        for klass, m, raw in undo:
-            setattr(klass, m, raw)
-    return totals, restore
+        timers.restore()
+        rt_cls._batch = raw_batch
+    return timers.totals, restore
 
 
 def run_sweep(quick: bool) -> int:
