@@ -159,15 +159,7 @@ class PlantTables:
         xs = rows_t[0:2].reshape(-1) - self.phi0
         xs *= self.inv_h
         k, t = np.divmod(xs, 1.0)  # floor(xs) and xs - floor(xs), both exact
-        ki = k.astype(np.intp)
-        ki %= self.n  # (not take's mode="wrap": ~30x slower for indices many turns out)
-        c = self._wrench_q.take(ki, axis=2)  # (4, 9, 2m)
-        v = c[3] * t
-        v += c[2]
-        v *= t
-        v += c[1]
-        v *= t
-        v += c[0]
+        v = self._wrench_terms(k, t)
         w = rows_t[2:4].reshape(-1)
         f = v[3:6] * rows_t[4:6].reshape(-1)
         f += v[0:3]
@@ -175,6 +167,20 @@ class PlantTables:
         v *= w * w
         f += v
         return f
+
+    def _wrench_terms(self, k: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """The wrench tables' cubics (Horner) at interval ``k`` (floor of the scaled angle) and fraction ``t``:
+        (9, len(k)) = [Fy, Fz, Mx] x [1, phi'', phi'^2]."""
+        ki = k.astype(np.intp)
+        ki %= self.n  # (not take's mode="wrap": ~30x slower for indices many turns out)
+        c = self._wrench_q.take(ki, axis=2)  # (4, 9, len(k))
+        v = c[3] * t
+        v += c[2]
+        v *= t
+        v += c[1]
+        v *= t
+        v += c[0]
+        return v
 
     def side_loads(self, phi: np.ndarray, dphi: np.ndarray, ddphi: np.ndarray) -> np.ndarray:
         """Per side ``(Fy1, Fz1, Mx1, Fy2, Fz2, Mx2)`` (n, 6) for (n, 2) states: the reaction wrench is this
@@ -185,15 +191,7 @@ class PlantTables:
         xs = (phi.reshape(-1) - self.phi0) * self.inv_h
         k = np.floor(xs)
         t = xs - k
-        ki = k.astype(np.intp)
-        ki %= self.n
-        c = self._wrench_q.take(ki, axis=2)  # (4, 9, 2n)
-        v = c[3] * t
-        v += c[2]
-        v *= t
-        v += c[1]
-        v *= t
-        v += c[0]  # (9, 2n): [Fy, Fz, Mx] x [1, phi'', phi'^2], columns (row, side)
+        v = self._wrench_terms(k, t)  # (9, 2n): [Fy, Fz, Mx] x [1, phi'', phi'^2], columns (row, side)
         w = np.asarray(dphi, dtype=float).reshape(-1)
         dd = np.asarray(ddphi, dtype=float).reshape(-1)
         f = v[0:3] + v[3:6] * dd + v[6:9] * (w * w)  # (3, 2n): Fy, Fz, Mx per row and side
