@@ -92,6 +92,14 @@ class SimRuntime:
         with self.lock:
             heapq.heappush(self._events, (int(t_ns), next(self._seq), fn))
 
+    def schedule_many(self, items: list[tuple[int, Callable[[int], None]]]) -> None:
+        """``schedule(t_ns, fn)`` for each ``(t_ns, fn)`` of ``items``, in order, under one lock round trip
+        (a wire link's terminators of one host write)."""
+        push, ev, seq = heapq.heappush, self._events, self._seq
+        with self.lock:
+            for t_ns, fn in items:
+                push(ev, (int(t_ns), next(seq), fn))
+
     def next_event_ns(self) -> int | None:
         ev = self._events
         try:
@@ -114,11 +122,16 @@ class SimRuntime:
                 return
             self._in_events = True
             try:
-                while ev and (until_ns is None or ev[0][0] <= until_ns):
+                pop, advance, period = heapq.heappop, self.advance_to, self.period_ns
+                while ev:
+                    t = ev[0][0]
+                    if until_ns is not None and t > until_ns:
+                        break
                     # the plant first: an exception from a step hook (a signal handler's, say) leaves the event
                     # queued, so no command is lost half-way (a wire link would wait for it for ever)
-                    self.advance_to(ev[0][0])
-                    t, _, fn = heapq.heappop(ev)
+                    if t - self.t_ns >= period:  # (advance_to's own early out, without the call)
+                        advance(t)
+                    t, _, fn = pop(ev)
                     if t > self.processed_ns:
                         self.processed_ns = t
                     fn(t)

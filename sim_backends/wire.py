@@ -17,6 +17,11 @@ of equally spaced arrivals (``_to_host``: ``[first_arrival_ns, bytes, read_pos]`
 ``in_waiting``/``read`` count what has arrived arithmetically. Everything the host sees (bytes and their
 virtual arrival times), the order of the random draws of the fault injection and what the drive executes when
 are the same as handing every byte to the drive as its own event (pinned by ``tests/sim_transport``).
+
+Per host call: ``ready_count``/``pop_ready`` skip the runtime when no event is due (its early out inlined),
+``read_virtual`` (the handler's read on a virtual clock) pops bytes that are there already under one lock, a
+host write schedules its terminators in one ``SimRuntime.schedule_many`` (found by ``bytes.find``), and a
+terminator's event runs under the runtime's lock without taking it again.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import random
 import threading
 from collections import deque
 from dataclasses import dataclass
+from functools import partial
 
 import serial
 
@@ -103,6 +109,10 @@ class WireLink:
         runtime = getattr(drive, "runtime", None)
         self._runtime = runtime if runtime is not None and hasattr(runtime, "schedule") else None
         self._drive_lock = getattr(self._runtime, "lock", None) or threading.RLock()
+        # the runtime runs its events holding its lock; where that is the drive's lock too, an event of this
+        # link needs no lock round trip of its own
+        self._events_hold_drive_lock = (self._runtime is not None
+                                        and getattr(self._runtime, "lock", None) is self._drive_lock)
         self._receive_text = getattr(drive, "receive_text", None)
         self._receive_command = getattr(drive, "receive_command", None)
 
@@ -149,27 +159,31 @@ class WireLink:
         ``SimRuntime`` each terminator is scheduled there (one event per command), so the commands of several
         links are executed in true-time order; otherwise (plain test drives) the bytes are delivered at once.
         Line faults are decided here, per byte, as the bytes are sent."""
-        now = self._now(t_ns)
-        data = bytes(data)
+        now = t_ns if type(t_ns) is int else self._now(t_ns)
+        if type(data) is not bytes:
+            data = bytes(data)
         runtime = self._runtime
         if runtime is None:
             return self._host_write_immediate(data, now, host_baud)
-        self._catch_up()
+        if self._to_drive:
+            self._catch_up()
         byte = self._byte_ns
         events: list[tuple[int, int]] = []
         with self._lock:
             if not self.connected:
                 raise LinkDisconnected("simulated drive disconnected (cable pulled)")
-            mismatch = host_baud is not None and int(host_baud) != self.config.baud
             cfg = self.config
-            t = max(now, self._host_tx_free)
+            mismatch = host_baud is not None and host_baud != cfg.baud and int(host_baud) != cfg.baud
+            t = self._host_tx_free
+            if t < now:
+                t = now
             n = len(data)
             self._stats.host_bytes += n
             if not n:
                 self._host_tx_free = t
                 return t
             if not mismatch and not cfg.drop_prob and not cfg.corrupt_prob:
-                runs = [(t + byte, data, self._stream)]
+                runs = ((t + byte, data, self._stream),)
                 self._stream += n
                 t += n * byte
             else:  # per byte, in order: the same random draws as ever
@@ -203,15 +217,20 @@ class WireLink:
                     # the past" of a simulation run ahead, or no wire time): each its own event, as ever
                     held = len(chunk) if byte == 0 else min(len(chunk), (done - t0) // byte + 1)
                     events.extend((t0 + k * byte, base + k) for k in range(held))
-                q.append([t0, chunk, 0, base, base + held])
-                if chunk.find(b";", held) < 0 and chunk.find(b"\r", held) < 0:
-                    continue
-                for k in range(held, len(chunk)):
-                    b = chunk[k]
-                    if b == 0x3B or b == 0x0D:
-                        events.append((t0 + k * byte, base + k))
-        for t_term, idx in events:
-            runtime.schedule(t_term, lambda t_e, idx=idx: self._on_terminator(idx))
+                # [first arrival, bytes, next index, stream index of byte 0, end of the held bytes, all 7-bit]
+                q.append([t0, chunk, 0, base, base + held, chunk.isascii()])
+                # the terminators from the held bytes on, in order (found by bytes.find, not a loop over bytes)
+                k_sc = chunk.find(b";", held)
+                k_cr = chunk.find(b"\r", held)
+                while k_sc >= 0 or k_cr >= 0:
+                    if k_cr < 0 or 0 <= k_sc < k_cr:
+                        k, k_sc = k_sc, chunk.find(b";", k_sc + 1)
+                    else:
+                        k, k_cr = k_cr, chunk.find(b"\r", k_cr + 1)
+                    events.append((t0 + k * byte, base + k))
+        if events:
+            on_term = self._on_terminator
+            runtime.schedule_many([(t_term, partial(on_term, idx)) for t_term, idx in events])
         return t
 
     def _host_write_immediate(self, data: bytes, now: int, host_baud: int | None) -> int:
@@ -246,16 +265,21 @@ class WireLink:
                 if self.connected:
                     self._queue_from_drive(out, t_ns)
 
-    def _on_terminator(self, idx: int) -> None:
+    def _on_terminator(self, idx: int, t_ns: int | None = None) -> None:
         """The runtime reached the byte with stream index ``idx`` (a terminator, or a held byte): the drive gets
         every byte up to it. (``_feed`` in one piece for the common case: the plain characters of one command
         and its terminator.)"""
         q = self._to_drive
         byte = self._byte_ns
-        with self._drive_lock:
+        lock = self._drive_lock
+        # as the runtime's event (t_ns given), run_events holds the runtime's lock, which is the drive's
+        locked = t_ns is None or not self._events_hold_drive_lock
+        if locked:
+            lock.acquire()
+        try:
             while q:
                 seg = q[0]
-                t0, chunk, pos, base, _ = seg
+                t0, chunk, pos, base, _, plain = seg
                 n = len(chunk)
                 end = idx - base + 1
                 if end <= pos:
@@ -266,7 +290,8 @@ class WireLink:
                 if last != 0x3B and last != 0x0D:
                     self._feed_run(chunk, pos, end, t0)
                 elif (self._receive_command is not None and not self.config.drop_prob
-                      and not self.config.corrupt_prob and (end - 1 == pos or max(chunk[pos:end - 1]) <= 127)):
+                      and not self.config.corrupt_prob
+                      and (plain or end - 1 == pos or max(chunk[pos:end - 1]) <= 127)):
                     self._command_fast(chunk[pos:end - 1], last, t0 + pos * byte, t0 + (end - 1) * byte)
                 else:
                     if end - 1 > pos:
@@ -282,6 +307,9 @@ class WireLink:
                 else:
                     seg[2] = end
                     return
+        finally:
+            if locked:
+                lock.release()
 
     def _command_fast(self, text: bytes, term: int, t_text: int, t_term: int) -> None:
         """One command on the fast path (no line faults, plain characters): the drive takes ``text`` (its first
@@ -292,38 +320,40 @@ class WireLink:
             if not self.connected:
                 return
             byte, lat = self._byte_ns, self._latency_ns
-            stall, free = self._stall_until, self._drive_tx_free
+            stall, free, last = self._stall_until, self._drive_tx_free, self._last_arrival
             q = self._to_host
             tail = q[-1] if q else None
+            # when a byte appended to the last run towards the host would arrive (None: no run to extend)
+            tail_end = tail[0] + len(tail[1]) * byte if tail is not None else None
             n_text = len(text) if echoed else 0
-            pieces = []
             if n_text:
-                depart = t_text
-                if depart < stall:
-                    depart = stall
+                depart = t_text if t_text > stall else stall
                 if depart < free:
                     depart = free
                 a = depart + byte + lat
-                if a < self._last_arrival:
-                    a = self._last_arrival
-                pieces.append((a, text))
+                if a < last:
+                    a = last
+                if tail_end == a:
+                    tail[1] += text
+                else:
+                    tail = [a, bytearray(text), 0]
+                    q.append(tail)
+                tail_end = a + n_text * byte
                 free = depart + n_text * byte
-                self._last_arrival = a + (n_text - 1) * byte
+                last = a + (n_text - 1) * byte
             m = len(out)
             if m:
                 jitter = 0
                 jit_us = self.config.jitter_us
                 if jit_us > 0 and m > 1:
                     jitter = int(self._rng.expovariate(1.0 / jit_us) * 1000)
-                depart = t_term
-                if depart < stall:
-                    depart = stall
+                depart = t_term if t_term > stall else stall
                 if depart < free:
                     depart = free
                 free = depart + byte
                 a0 = free + lat
-                if a0 < self._last_arrival:
-                    a0 = self._last_arrival
+                if a0 < last:
+                    a0 = last
                 if m > 1:
                     depart = t_term + self._processing_ns + jitter
                     if depart < stall:
@@ -334,23 +364,27 @@ class WireLink:
                     if a1 < a0:
                         a1 = a0
                     free = depart + (m - 1) * byte
-                    self._last_arrival = a1 + (m - 2) * byte
-                    if a1 == a0 + byte:
-                        pieces.append((a0, out))
+                    last = a1 + (m - 2) * byte
+                    if a1 == a0 + byte:  # back to back: one run
+                        if tail_end == a0:
+                            tail[1] += out
+                        else:
+                            q.append([a0, bytearray(out), 0])
+                    else:  # the first byte (the terminator's echo, say), then the rest after the delay
+                        if tail_end == a0:
+                            tail[1].append(out[0])
+                        else:
+                            q.append([a0, bytearray(out[:1]), 0])
+                        q.append([a1, bytearray(out[1:]), 0])
+                else:
+                    last = a0
+                    if tail_end == a0:
+                        tail[1] += out
                     else:
-                        pieces.append((a0, out[:1]))
-                        pieces.append((a1, out[1:]))
-                else:
-                    self._last_arrival = a0
-                    pieces.append((a0, out))
+                        q.append([a0, bytearray(out), 0])
             self._drive_tx_free = free
+            self._last_arrival = last
             self._stats.drive_bytes += n_text + m
-            for a, data in pieces:
-                if tail is not None and tail[0] + len(tail[1]) * byte == a:
-                    tail[1] += data
-                else:
-                    tail = [a, bytearray(data), 0]
-                    q.append(tail)
 
     def _catch_up(self) -> None:
         """Hand the drive every waiting byte that arrived by the time the runtime has processed its events to
@@ -366,7 +400,8 @@ class WireLink:
     def _feed_stuck_head(self) -> None:
         """Hand the drive the first waiting byte and all before it, whatever it is (see ``arrival_of``)."""
         try:
-            _, _, pos, base, _ = self._to_drive[0]
+            seg = self._to_drive[0]
+            pos, base = seg[2], seg[3]
         except IndexError:
             return
         self._on_terminator(base + pos)
@@ -375,7 +410,8 @@ class WireLink:
         """Arrival of the first byte not yet handed to the drive (None: none). Lock-free: the runtime's thread
         may take bytes meanwhile (wall-clock modes)."""
         try:
-            t0, _, pos, _, _ = self._to_drive[0]
+            seg = self._to_drive[0]
+            t0, pos = seg[0], seg[2]
         except IndexError:
             return None
         return t0 + pos * self._byte_ns
@@ -388,7 +424,7 @@ class WireLink:
             q = self._to_drive
             while q:
                 seg = q[0]
-                t0, chunk, pos, base, held_end = seg
+                t0, chunk, pos, base, held_end, _ = seg
                 n = len(chunk)
                 if upto_idx is not None:
                     end = min(n, upto_idx - base + 1)
@@ -447,8 +483,16 @@ class WireLink:
 
     def pop_ready(self, t_ns: int | None = None, max_bytes: int | None = None) -> bytes:
         """Bytes that have reached the host by ``t_ns`` (at most ``max_bytes``)."""
-        now = self._now(t_ns)
-        self._pump(now)
+        now = t_ns if type(t_ns) is int else self._now(t_ns)
+        rt = self._runtime
+        if rt is not None:  # _pump(now), inlined
+            ev = rt._events
+            if ev and ev[0][0] <= now:
+                rt.run_events(now)
+            elif now > rt.processed_ns and not rt._in_events:
+                rt.processed_ns = now  # run_events(now)'s own early out (nothing due), without the call
+            if self._to_drive:
+                self._catch_up()
         byte = self._byte_ns
         with self._lock:
             if not self.connected:
@@ -457,7 +501,27 @@ class WireLink:
             if not q:
                 return b""
             want = -1 if max_bytes is None else max_bytes
-            parts = []
+            if not want:
+                return b""
+            seg = q[0]
+            a0, buf, pos = seg
+            if now < a0 + pos * byte:
+                return b""
+            n = len(buf)
+            end = n if byte == 0 else min(n, (now - a0) // byte + 1)
+            if want > 0 and end - pos > want:
+                end = pos + want
+            if end < n or len(q) == 1 or want == end - pos:
+                # the common case: all that is due is in the first run (one slice, no join)
+                if end >= n:
+                    q.popleft()
+                    return bytes(buf) if pos == 0 else bytes(buf[pos:])
+                seg[2] = end
+                return bytes(buf[pos:end])
+            parts = [buf[pos:end]]
+            if want > 0:
+                want -= end - pos
+            q.popleft()
             while q and want:
                 seg = q[0]
                 a0, buf, pos = seg
@@ -478,8 +542,16 @@ class WireLink:
             return b"".join(parts)
 
     def ready_count(self, t_ns: int | None = None) -> int:
-        now = self._now(t_ns)
-        self._pump(now)
+        now = t_ns if type(t_ns) is int else self._now(t_ns)
+        rt = self._runtime
+        if rt is not None:  # _pump(now), inlined
+            ev = rt._events
+            if ev and ev[0][0] <= now:
+                rt.run_events(now)
+            elif now > rt.processed_ns and not rt._in_events:
+                rt.processed_ns = now  # run_events(now)'s own early out (nothing due), without the call
+            if self._to_drive:
+                self._catch_up()
         byte = self._byte_ns
         with self._lock:
             if not self.connected:
@@ -494,6 +566,45 @@ class WireLink:
                 if end < n:
                     break
             return count
+
+    def read_virtual(self, n: int, deadline_ns: int, clock) -> bytes:
+        """A host's blocking read of ``n`` bytes on a virtual clock: ``clock`` jumps to when the ``n``-th unread
+        byte arrives (or to ``deadline_ns``), then what has arrived by then is returned (at most ``n`` bytes).
+        The same as ``arrival_of`` + ``clock.sleep_until_ns`` + ``pop_ready``, in one call."""
+        t = None
+        q = self._to_host
+        if q and not self._to_drive and n > 0:
+            # the common case: the bytes asked for are queued already (arrival_of's first look, inlined), and
+            # if they have arrived by now with no runtime event due, popped under the same lock (pop_ready's
+            # result then: the first n unread bytes)
+            now = clock.now_ns()
+            rt = self._runtime
+            with self._lock:
+                if q and self.connected:
+                    seg = q[0]
+                    a0, buf, pos = seg
+                    end = pos + n
+                    if end <= len(buf):
+                        t = a0 + (end - 1) * self._byte_ns
+                        if t <= now and t <= deadline_ns:
+                            ev = rt._events if rt is not None else None
+                            if not ev or ev[0][0] > now:
+                                if rt is not None and now > rt.processed_ns and not rt._in_events:
+                                    rt.processed_ns = now  # what pop_ready's run_events(now) would do
+                                if end >= len(buf):
+                                    q.popleft()
+                                    return bytes(buf) if pos == 0 else bytes(buf[pos:])
+                                seg[2] = end
+                                return bytes(buf[pos:end])
+        if t is None or t > deadline_ns:
+            t = self.arrival_of(n, deadline_ns)
+            if t is None:
+                t = deadline_ns
+        now = clock.now_ns()
+        if t > now:
+            clock.sleep_until_ns(t)
+            now = clock.now_ns()
+        return self.pop_ready(now, n)
 
     def last_queued_arrival_ns(self) -> int | None:
         """When the last byte now queued towards the host arrives (None: nothing queued)."""
@@ -542,7 +653,8 @@ class WireLink:
         waking up for every byte."""
         rt = self._runtime
         while True:
-            self._catch_up()
+            if self._to_drive:
+                self._catch_up()
             with self._lock:
                 if not self.connected:
                     raise LinkDisconnected("simulated drive disconnected (cable pulled)")

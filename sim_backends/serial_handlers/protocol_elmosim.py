@@ -30,6 +30,9 @@ class Serial(SerialBase):
         except KeyError as exc:
             raise SerialException(str(exc.args[0])) from None
         self.clock = self._link.clock
+        self._virtual = bool(getattr(self.clock, "virtual", False))
+        self._ready_count = self._link.ready_count  # bound once: in_waiting is called per chunk read
+        self._read_virtual = getattr(self._link, "read_virtual", None)  # (links of other shapes: the general path)
         self.is_open = True
         self._reconfigure_port()
 
@@ -45,23 +48,33 @@ class Serial(SerialBase):
 
     @property
     def in_waiting(self) -> int:
-        self._check()
+        if not self.is_open:
+            raise PortNotOpenError()
         try:
-            return self._link.ready_count(self.clock.now_ns())
+            return self._ready_count(self.clock.now_ns())
         except LinkDisconnected as exc:
             raise SerialException(str(exc)) from None
 
     def read(self, size: int = 1) -> bytes:
-        self._check()
+        if not self.is_open:
+            raise PortNotOpenError()
         clock = self.clock
+        timeout = self._timeout
+        if self._virtual and self._read_virtual is not None and clock is self._link.clock:
+            if timeout is None:
+                raise SerialException("read() without timeout on a virtual clock would wait forever")
+            # jump straight to when `size` bytes are there (or to the timeout)
+            try:
+                return self._read_virtual(size, clock.now_ns() + int(timeout * 1e9), clock)
+            except LinkDisconnected as exc:
+                raise SerialException(str(exc)) from None
         start = clock.now_ns()
-        deadline = None if self._timeout is None else start + int(self._timeout * 1e9)
+        deadline = None if timeout is None else start + int(timeout * 1e9)
         out = bytearray()
         try:
             if getattr(clock, "virtual", False):
                 if deadline is None:
                     raise SerialException("read() without timeout on a virtual clock would wait forever")
-                # jump straight to when `size` bytes are there (or to the timeout)
                 t = self._link.arrival_of(size, deadline)
                 clock.sleep_until_ns(t if t is not None else deadline)
                 return self._link.pop_ready(clock.now_ns(), size)
@@ -86,8 +99,10 @@ class Serial(SerialBase):
         return bytes(out)
 
     def write(self, data: bytes) -> int:
-        self._check()
-        data = bytes(data)
+        if not self.is_open:
+            raise PortNotOpenError()
+        if type(data) is not bytes:
+            data = bytes(data)
         try:
             self._link.host_write(data, self.clock.now_ns(), self._baudrate)
         except LinkDisconnected as exc:

@@ -29,6 +29,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from sim_backends.runtime import SimRuntime
 
 TERMINATORS = (0x3B, 0x0D)  # ';' and CR
+_TERM_ECHO = {0x3B: b";", 0x0D: b"\r"}  # a terminator's echo
 _WHITESPACE = str.maketrans("", "", " \t\n")
 GS2_ALLOWED = (0, 2, 64)
 PL2_MAX_S = 1.0  # Whistle 5/60: the peak current lasts < 1 s
@@ -160,14 +161,35 @@ class WhistleDrive:
         terminator produced (its echo and the reply)."""
         with self._lock:
             echo = self.echo
+            buf = self._buf
+            if not buf and (term == 0x3B or term == 0x0D) and len(text) <= self.config.max_line_chars:
+                # the common case: a whole command in one piece -- its text straight to the terminator's
+                # handling (receive_byte(term, t_ns) inlined) instead of char by char through the buffer
+                try:
+                    out = _TERM_ECHO[term] if echo else b""
+                    return echo, out + self._end_of_message(int(t_ns), text.decode("latin-1"))
+                except Exception:  # never raise to the wire layer
+                    self.internal_errors += 1
+                    self._buf = []
+                    self._corrupt = self._overflow = False
+                    return echo, self._error_bytes(codes.EC_NO_INTERPRETER_MEANING)
             if text:
-                buf = self._buf
                 room = self.config.max_line_chars - len(buf)
                 if len(text) > room:
                     self._overflow = True
                     buf.extend(text[:room].decode("latin-1") if room > 0 else "")
                 else:
                     buf.extend(text.decode("latin-1"))
+            if term == 0x3B or term == 0x0D:
+                # receive_byte(term, t_ns) for a terminator, inlined (the lock is held already)
+                try:
+                    out = _TERM_ECHO[term] if echo else b""
+                    return echo, out + self._end_of_message(int(t_ns))
+                except Exception:  # never raise to the wire layer
+                    self.internal_errors += 1
+                    self._buf = []
+                    self._corrupt = self._overflow = False
+                    return echo, self._error_bytes(codes.EC_NO_INTERPRETER_MEANING)
             return echo, self.receive_byte(term, t_ns)
 
     def receive(self, data: bytes, t_ns: int) -> bytes:
@@ -177,8 +199,10 @@ class WhistleDrive:
             out += self.receive_byte(b, t_ns)
         return bytes(out)
 
-    def _end_of_message(self, t_ns: int) -> bytes:
-        raw = "".join(self._buf)
+    def _end_of_message(self, t_ns: int, raw: str | None = None) -> bytes:
+        """The message in the buffer (or ``raw``: the whole message, the buffer being empty) is complete."""
+        if raw is None:
+            raw = "".join(self._buf)
         self._buf = []
         if self._corrupt or self._overflow:
             corrupt = self._corrupt
