@@ -81,6 +81,35 @@ class LinkDisconnected(serial.SerialException):
     """The simulated cable was pulled."""
 
 
+def reply_arrivals(t_ns: int, n: int, stall_ns: int, tx_free_ns: int, last_arrival_ns: int, byte_ns: int,
+                   latency_ns: int, processing_ns: int, jitter_ns: int) -> tuple[int, int | None, int, int]:
+    """When an answer of ``n`` >= 1 bytes produced at ``t_ns`` reaches the host, with no line faults (pure).
+
+    The first byte (the terminator's echo, or the whole answer's start) leaves as soon as the drive's transmitter
+    is free and no stall holds it; the rest leaves ``processing_ns + jitter_ns`` after ``t_ns`` at the earliest,
+    then back to back. Arrivals are ``latency_ns`` later and never before the previous byte's. Returns (arrival
+    of the first byte, arrival of the second (None if ``n`` == 1), when the transmitter is free again, arrival of
+    the last byte) -- the closed form of the per-byte rule in ``WireLink._queue_from_drive``."""
+    depart = t_ns if t_ns > stall_ns else stall_ns
+    if depart < tx_free_ns:
+        depart = tx_free_ns
+    free = depart + byte_ns
+    a0 = free + latency_ns
+    if a0 < last_arrival_ns:
+        a0 = last_arrival_ns
+    if n == 1:
+        return a0, None, free, a0
+    depart = t_ns + processing_ns + jitter_ns
+    if depart < stall_ns:
+        depart = stall_ns
+    if depart < free:
+        depart = free
+    a1 = depart + byte_ns + latency_ns
+    if a1 < a0:
+        a1 = a0
+    return a0, a1, depart + (n - 1) * byte_ns, a1 + (n - 2) * byte_ns
+
+
 class WireLink:
     """One host <-> drive line. Thread-safe (lock order: the drive's/runtime's lock, then the link's)."""
 
@@ -343,45 +372,19 @@ class WireLink:
                 last = a + (n_text - 1) * byte
             m = len(out)
             if m:
-                jitter = 0
-                jit_us = self.config.jitter_us
-                if jit_us > 0 and m > 1:
-                    jitter = int(self._rng.expovariate(1.0 / jit_us) * 1000)
-                depart = t_term if t_term > stall else stall
-                if depart < free:
-                    depart = free
-                free = depart + byte
-                a0 = free + lat
-                if a0 < last:
-                    a0 = last
-                if m > 1:
-                    depart = t_term + self._processing_ns + jitter
-                    if depart < stall:
-                        depart = stall
-                    if depart < free:
-                        depart = free
-                    a1 = depart + byte + lat
-                    if a1 < a0:
-                        a1 = a0
-                    free = depart + (m - 1) * byte
-                    last = a1 + (m - 2) * byte
-                    if a1 == a0 + byte:  # back to back: one run
-                        if tail_end == a0:
-                            tail[1] += out
-                        else:
-                            q.append([a0, bytearray(out), 0])
-                    else:  # the first byte (the terminator's echo, say), then the rest after the delay
-                        if tail_end == a0:
-                            tail[1].append(out[0])
-                        else:
-                            q.append([a0, bytearray(out[:1]), 0])
-                        q.append([a1, bytearray(out[1:]), 0])
-                else:
-                    last = a0
+                a0, a1, free, last = reply_arrivals(t_term, m, stall, free, last, byte, lat, self._processing_ns,
+                                                    self._jitter_ns(m))
+                if a1 is None or a1 == a0 + byte:  # one byte, or back to back: one run
                     if tail_end == a0:
                         tail[1] += out
                     else:
                         q.append([a0, bytearray(out), 0])
+                else:  # the first byte (the terminator's echo, say), then the rest after the delay
+                    if tail_end == a0:
+                        tail[1].append(out[0])
+                    else:
+                        q.append([a0, bytearray(out[:1]), 0])
+                    q.append([a1, bytearray(out[1:]), 0])
             self._drive_tx_free = free
             self._last_arrival = last
             self._stats.drive_bytes += n_text + m
@@ -732,42 +735,26 @@ class WireLink:
         self._drive_tx_free = depart + n * byte
         self._last_arrival = arrival + (n - 1) * byte
 
+    def _jitter_ns(self, n: int) -> int:
+        """The random extra delay of an answer of ``n`` bytes (drawn only for answers longer than one byte)."""
+        jit_us = self.config.jitter_us
+        if jit_us > 0 and n > 1:
+            return int(self._rng.expovariate(1.0 / jit_us) * 1000)
+        return 0
+
     def _queue_from_drive(self, out: bytes, t_ns: int) -> None:
         """Schedule the drive's answer bytes, produced at ``t_ns``, on the drive->host line."""
         cfg = self.config
-        jitter = 0
-        if cfg.jitter_us > 0 and len(out) > 1:
-            jitter = int(self._rng.expovariate(1.0 / cfg.jitter_us) * 1000)
+        jitter = self._jitter_ns(len(out))
         byte, lat = self._byte_ns, self._latency_ns
         n = len(out)
         if not cfg.drop_prob and not cfg.corrupt_prob:
             # closed form of the per-byte rule below: the first byte when ready, the rest back to back
-            stall = self._stall_until
-            free = self._drive_tx_free
-            depart = t_ns if t_ns > stall else stall
-            if depart < free:
-                depart = free
-            free = depart + byte
-            a0 = free + lat
-            if a0 < self._last_arrival:
-                a0 = self._last_arrival
+            a0, a1, free, last = reply_arrivals(t_ns, n, self._stall_until, self._drive_tx_free, self._last_arrival,
+                                                byte, lat, self._processing_ns, jitter)
             q = self._to_host
             tail = q[-1] if q else None
-            if n > 1:
-                depart = t_ns + self._processing_ns + jitter
-                if depart < stall:
-                    depart = stall
-                if depart < free:
-                    depart = free
-                a1 = depart + byte + lat
-                if a1 < a0:
-                    a1 = a0
-                free = depart + (n - 1) * byte
-                last = a1 + (n - 2) * byte
-                pieces = ((a0, out),) if a1 == a0 + byte else ((a0, out[:1]), (a1, out[1:]))
-            else:
-                last = a0
-                pieces = ((a0, out),)
+            pieces = ((a0, out),) if a1 is None or a1 == a0 + byte else ((a0, out[:1]), (a1, out[1:]))
             for a, data in pieces:
                 if tail is not None and tail[0] + len(tail[1]) * byte == a:
                     tail[1] += data
