@@ -481,21 +481,14 @@ class WireLink:
         still find the simulation at that time."""
         rt = self._runtime
         if rt is not None:
-            rt.run_events(until_ns)
-            self._catch_up()
+            rt.run_events(until_ns)  # (its own early out when nothing is due: no lock round trip)
+            if self._to_drive:
+                self._catch_up()
 
     def pop_ready(self, t_ns: int | None = None, max_bytes: int | None = None) -> bytes:
         """Bytes that have reached the host by ``t_ns`` (at most ``max_bytes``)."""
         now = t_ns if type(t_ns) is int else self._now(t_ns)
-        rt = self._runtime
-        if rt is not None:  # _pump(now), inlined
-            ev = rt._events
-            if ev and ev[0][0] <= now:
-                rt.run_events(now)
-            elif now > rt.processed_ns and not rt._in_events:
-                rt.processed_ns = now  # run_events(now)'s own early out (nothing due), without the call
-            if self._to_drive:
-                self._catch_up()
+        self._pump(now)
         byte = self._byte_ns
         with self._lock:
             if not self.connected:
@@ -546,15 +539,7 @@ class WireLink:
 
     def ready_count(self, t_ns: int | None = None) -> int:
         now = t_ns if type(t_ns) is int else self._now(t_ns)
-        rt = self._runtime
-        if rt is not None:  # _pump(now), inlined
-            ev = rt._events
-            if ev and ev[0][0] <= now:
-                rt.run_events(now)
-            elif now > rt.processed_ns and not rt._in_events:
-                rt.processed_ns = now  # run_events(now)'s own early out (nothing due), without the call
-            if self._to_drive:
-                self._catch_up()
+        self._pump(now)
         byte = self._byte_ns
         with self._lock:
             if not self.connected:
