@@ -127,11 +127,18 @@ def per_call() -> None:
             run(steps, rt.dt_s)
         return (time.process_time() - c0) / calls
 
+    kind = "numba" if getattr(run, "jit", False) else "Python"
     one, many = per(1, 20000), per(200, 300)
     step = (many - one) / 199
-    rig.close()
-    print(f"batch runner:  {step * 1e6:.2f} us CPU per step, {(one - step) * 1e6:.2f} us fixed per call "
+    print(f"batch runner:  ({kind}) {step * 1e6:.2f} us CPU per step, {(one - step) * 1e6:.2f} us fixed per call "
           f"(state load/store, checks)")
+    if getattr(run, "jit", False):
+        run = run.python_runner
+        one, many = per(1, 20000), per(200, 300)
+        step = (many - one) / 199
+        print(f"               (Python runner: {step * 1e6:.2f} us CPU per step, {(one - step) * 1e6:.2f} us fixed "
+              f"per call)")
+    rig.close()
 
 
 def wall(sim_s: float) -> None:

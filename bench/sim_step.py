@@ -4,10 +4,13 @@ at the 4 kHz loop rate.
 Prints CPU microseconds per loop step (``time.process_time``; both drives + plant) and the speed-up over real
 time, for: both motors off, both running the report's program at 4 Hz (one far-ahead PA, one jog, SF=50), the
 same with the recorder running, and with one step hook (what DAQ sampling adds); on the CoupledPlant with its
-fused batch runner (both servos + plant in one loop, ``CoupledPlant.batch_runner``) and without it.
+fused batch runner (both servos + plant in one loop, ``CoupledPlant.batch_runner``: the numba-compiled one where
+numba is installed, else the Python one), on the Python batch runner and without a batch runner; then the batch
+runners' fixed cost per call and cost per step. ``--compile``: the first call's CPU in a fresh process with a cold
+and with a warm numba cache.
 Target: >= 10x real time (< 25 us/step).
 
-    python bench/sim_step.py [simulated_seconds]
+    python bench/sim_step.py [simulated_seconds] [--compile]
 """
 
 from __future__ import annotations
@@ -53,16 +56,79 @@ def measure(label: str, rt: SimRuntime, sim_s: float) -> None:
 
 
 def main() -> None:
-    sim_s = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    sim_s = float(args[0]) if args else 10.0
     print(f"2 drives + RigidPlant at 4 kHz, {sim_s:g} s simulated, Python {sys.version.split()[0]}")
     measure("motors off", build(False), sim_s)
     measure("report program at 4 Hz (PA + jog, SF=50)", build(True), sim_s)
     measure("  + recorder running on both drives", build(True, recorder=True), min(sim_s, 4.0))
     measure("  + one step hook", build(True, hook=True), sim_s)
-    measure("report program on the CoupledPlant (no DAQ)", build(True, coupled=True), sim_s)
+    rt = build(True, coupled=True)
+    kind = "numba" if getattr(rt._batch(), "jit", False) else "Python"
+    measure(f"report program on the CoupledPlant ({kind} runner)", rt, sim_s)
+    rt = build(True, coupled=True)
+    run = rt._batch()
+    if getattr(run, "jit", False):
+        rt._batch_runner = run.python_runner
+        measure("  the same on the Python batch runner", rt, sim_s)
     rt = build(True, coupled=True)
     rt._batch_tried = True  # no fused batch runner: Servo.step x 2 + CoupledPlant.step per step
     measure("  the same on the general per-step path", rt, sim_s)
+    per_call()
+    if "--compile" in sys.argv:
+        compile_times()
+
+
+def per_call() -> None:
+    """Fixed CPU per batch-runner call and per step: ``run(1)`` minus a step of ``run(200)`` (a sweep calls the
+    runner once per runtime event, ~5 steps at a time), for the numba runner and the Python one."""
+    rt = build(True, coupled=True)
+    rt.advance_to(int(0.1e9))
+    run = rt._batch()
+    runners = [("numba", run), ("Python", run.python_runner)] if getattr(run, "jit", False) else [("Python", run)]
+    for label, r in runners:
+        def per(steps: int, calls: int, r=r) -> float:
+            c0 = time.process_time()
+            for _ in range(calls):
+                r(steps, rt.dt_s)
+            return (time.process_time() - c0) / calls
+
+        one, many = per(1, 20000), per(200, 300)
+        step = (many - one) / 199
+        print(f"{label + ' batch runner:':22s} {step * 1e6:6.2f} us CPU per step, {(one - step) * 1e6:6.2f} us fixed "
+              f"per call; 5 steps per call: {(one + 4 * step) * 1e6:6.2f} us")
+
+
+_FIRST_CALL = """
+import time
+c0 = time.process_time()
+from drivers.clock import VirtualClock
+from sim_backends.coupled import CoupledPlant
+from sim_backends.runtime import SimRuntime
+from sim_backends.whistle.config import WhistleConfig
+rt = SimRuntime(CoupledPlant(), [WhistleConfig(name="a"), WhistleConfig(name="b")], VirtualClock())
+c1 = time.process_time()
+run = rt._batch()
+c2 = time.process_time()
+run(2, rt.dt_s)
+c3 = time.process_time()
+print(f"{c1 - c0:.2f} s imports + plant, {c2 - c1:.2f} s runner build (numba import), {c3 - c2:.2f} s first call")
+"""
+
+
+def compile_times() -> None:
+    """CPU of a fresh process's first batch-runner call: with an empty numba cache (compiles the kernel) and
+    with the cache it left (loads it)."""
+    import os
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for label in ("cold cache", "warm cache"):
+            out = subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env, capture_output=True, text=True,
+                                 check=True).stdout.strip()
+            print(f"first call, {label}: {out}")
 
 
 if __name__ == "__main__":

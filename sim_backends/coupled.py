@@ -23,7 +23,12 @@ The pins against the closed form are in tests/sim/test_plant_fast_paths.py.
 Batches: :meth:`CoupledPlant.batch_runner` gives the runtime one Python loop over both drives' servo loops
 (``sim_backends.whistle.servo.STEP_TEMPLATE``) and this Heun step (:data:`HEUN_SOURCE`), every state in local
 variables, generated once from those two source texts: ~10.5 us per 4 kHz step instead of ~16 us, bit-identical
-to ``Servo.step`` x 2 + :meth:`CoupledPlant.step` (tests/sim_core/test_batch_runner.py).
+to ``Servo.step`` x 2 + :meth:`CoupledPlant.step` (tests/sim_core/test_batch_runner.py). Where numba is installed
+(the optional ``fast`` extra; ``RIG_SIM_JIT=0`` turns it off) the runner is the same loop compiled
+(:mod:`sim_backends.jit_runner` on :mod:`sim_backends.fused_kernel`, generated from the same templates by
+:mod:`sim_backends.kernel_gen`): ~0.2 us per step + ~16 us per call, bit-identical too
+(tests/sim_core/test_jit_runner.py). The history is a float64 array the compiled runner writes rows into, plus a
+list of floats the Python paths extend (:class:`StateHistory`).
 
 ``crank_angle_rad(axis)`` is what the drive's motor encoder sees: the crank angle plus the gearbox play when a
 ``backlash`` effect is in force (else the crank angle itself); ``true_crank_angle_rad`` is the crank.
@@ -331,16 +336,24 @@ class StateHistory:
 
     Readers (``open_reader``) each keep a cursor; rows every reader has taken are dropped. At most
     ``max_rows`` are kept: a reader that falls further behind loses the oldest rows (``HistoryReader.lost``).
-    Stored as one flat list of floats (8 per row): numpy converts a flat list twice as fast as a list of tuples.
+    Stored as a float64 array ``buf`` (``n`` rows filled; the numba batch runner writes rows into it directly)
+    followed by ``_pend``, a flat list of floats (8 per row) that the Python paths extend (cheaper per row than
+    an array store; numpy converts a flat list twice as fast as a list of tuples) and that is moved into
+    ``buf`` (:meth:`_flush`) before anything else writes or reads. Trimming happens when more than
+    ``max_rows + 4096`` rows are held, right after the row that crosses that limit, on every path.
     """
 
     width = len(COLS)
 
     def __init__(self, max_rows: int = 4000 * 60) -> None:
-        self.data: list[float] = []
+        self.buf = np.empty((1024, self.width))
+        self.n = 0  # rows filled in buf
+        self._pend: list[float] = []
         self.base = 0  # step index of the first row
         self.max_rows = int(max_rows)
-        self._limit = (self.max_rows + 4096) * self.width
+        self._limit_rows = self.max_rows + 4096
+        self._limit = self._limit_rows * self.width
+        self._pend_limit = self._limit  # len(_pend) above which the rows are trimmed (_limit - width * n)
         self._readers: list["HistoryReader"] = []
         self.lock = threading.Lock()
 
@@ -349,19 +362,48 @@ class StateHistory:
         return bool(self._readers)
 
     @property
+    def data(self) -> np.ndarray:
+        """All rows held, flat (8 floats per row, ``COLS`` order) -- a view of ``buf`` (tests, tools)."""
+        with self.lock:
+            self._flush()
+            return self.buf[:self.n].reshape(-1)
+
+    @property
     def n_rows(self) -> int:
-        return len(self.data) // self.width
+        return self.n + len(self._pend) // self.width
 
     @property
     def end(self) -> int:
         """Step index one past the last row."""
-        return self.base + len(self.data) // self.width
+        return self.base + self.n_rows
+
+    def reserve(self, rows: int) -> None:
+        """Room in ``buf`` for ``rows`` more rows (grows by doubling; call with the lock held)."""
+        need = self.n + rows
+        if need > self.buf.shape[0]:
+            new = np.empty((max(need, 2 * self.buf.shape[0]), self.width))
+            new[:self.n] = self.buf[:self.n]
+            self.buf = new
+
+    def _flush(self) -> None:
+        """Move the rows of ``_pend`` into ``buf`` (call with the lock held)."""
+        pend = self._pend
+        k = len(pend)
+        if k:
+            rows = k // self.width
+            self.reserve(rows)
+            self.buf[self.n:self.n + rows] = _floats_to_array(pend[:k]).reshape(rows, self.width)
+            del pend[:k]
+            self.n += rows
+            self._pend_limit = self._limit - self.width * self.n
 
     def open_reader(self, now_index: int) -> "HistoryReader":
         """A reader whose first row is step ``now_index`` (the plant's next step)."""
         with self.lock:
             if not self._readers:
-                self.data.clear()
+                self._pend.clear()
+                self.n = 0
+                self._pend_limit = self._limit
                 self.base = int(now_index)
             r = HistoryReader(self, self.end)
             self._readers.append(r)
@@ -374,23 +416,28 @@ class StateHistory:
             self._trim()
 
     def _trim(self) -> None:
-        n = self.n_rows
+        self._flush()
+        n = self.n
         if not self._readers:
             self.base += n
-            self.data.clear()
+            self.n = 0
+            self._pend_limit = self._limit
             return
         lo = min(r.pos for r in self._readers)
         drop = lo - self.base
         if n - drop > self.max_rows:
             drop = n - self.max_rows
         if drop > 0:
-            del self.data[:drop * self.width]
+            if drop < n:
+                self.buf[:n - drop] = self.buf[drop:n]
+            self.n = max(0, n - drop)
+            self._pend_limit = self._limit - self.width * self.n
             self.base += drop
 
     def append(self, row: tuple) -> None:
         """Add one row (8 floats, ``COLS`` order)."""
-        self.data.extend(row)
-        if len(self.data) > self._limit:
+        self._pend.extend(row)
+        if len(self._pend) > self._pend_limit:
             with self.lock:
                 self._trim()
 
@@ -424,13 +471,14 @@ class HistoryReader:
             if self.pos < h.base:
                 self.lost += h.base - self.pos
                 self.pos = h.base
+            h._flush()
             end = h.end if upto is None else min(upto, h.end)
             i0, i1 = self.pos - h.base, end - h.base
-            flat = h.data[i0 * w:i1 * w] if i1 > i0 else []
+            rows = h.buf[i0:i1].copy() if i1 > i0 else np.empty((0, w))
             first = self.pos
             self.pos = max(self.pos, end)
             h._trim()
-        return first, _floats_to_array(flat).reshape(-1, w)
+        return first, rows
 
     def close(self) -> None:
         self.hist._close(self)
@@ -514,9 +562,9 @@ class CoupledPlant:
         a1, a2, phi[0], phi[1], om[0], om[1] = self._heun(p1, p2, w1, w2, i1, i2, q1, q2, dt_s)
         hist = self.history
         if hist._readers:
-            data = hist.data
+            data = hist._pend
             data.extend((p1, p2, w1, w2, a1, a2, i1, i2))  # StateHistory.append, inlined
-            if len(data) > hist._limit:
+            if len(data) > hist._pend_limit:
                 with hist.lock:
                     hist._trim()
         acc = self.acc
@@ -537,8 +585,14 @@ class CoupledPlant:
         self.k += 1
 
     def batch_runner(self, servos: Sequence, currents: list):
-        """A fused ``run(n, dt_s) -> steps`` for these two servos on this plant (:func:`make_batch_runner`)."""
-        return make_batch_runner(self, servos, currents)
+        """A fused ``run(n, dt_s) -> steps`` for these two servos on this plant: the numba-compiled one
+        (:mod:`sim_backends.jit_runner`) where numba is installed, ``RIG_SIM_JIT`` is not ``0`` and the plant's
+        effects are ones the kernel knows, else the Python one (:func:`make_batch_runner`). Both bit-identical
+        to the general path. ``run.jit`` says which."""
+        from sim_backends import jit_runner
+
+        py_run = make_batch_runner(self, servos, currents)
+        return jit_runner.make_jit_runner(self, servos, currents, py_run)
 
     # ------------------------------------------------------------------ truth
     def open_history(self) -> HistoryReader:
@@ -573,6 +627,14 @@ class CoupledPlant:
 
 
 # ---------------------------------------------------------------------------------------------- fused batches
+FX_STEP = {
+    # the inlined plant effects' step lines ({j}: the effect's index; the same sums as the effects' torques()
+    # + CoupledPlant.step's ``q += a``): used by the Python batch runner and the numba kernel (kernel_gen)
+    "coulomb": ("q1 += -fc{j} * _tanh(w1 / ws{j}) if ax1_{j} else 0.0",
+                "q2 += -fc{j} * _tanh(w2 / ws{j}) if ax2_{j} else 0.0"),
+    "viscous": ("q1 += -vc{j} * w1 if ax1_{j} else 0.0", "q2 += -vc{j} * w2 if ax2_{j} else 0.0"),
+}
+
 _BATCH_TEMPLATE = '''\
 def _make_run({defaults}):
   def run(n_req, dts):
@@ -603,8 +665,8 @@ def _make_run({defaults}):
     hdt = dts
     hist = plant.history
     keep = bool(hist._readers)
-    data = hist.data
-    limit = hist._limit
+    data = hist._pend
+    limit = hist._pend_limit
     for _ in range(m):
         ang0 = p1 + eo1
         ang1 = p2 + eo2
@@ -621,6 +683,7 @@ def _make_run({defaults}):
             if len(data) > limit:
                 with hist.lock:
                     hist._trim()
+                limit = hist._pend_limit
         p1 = np1
         p2 = np2
         w1 = nw1
@@ -675,11 +738,10 @@ def make_batch_runner(plant: "CoupledPlant", servos: Sequence, currents: list):
         if func is CoulombFriction.torques:
             fx_load += [f"e{j} = fx_list[{j}].__self__", f"fc{j}, ws{j} = e{j}.torque_nm, e{j}.smoothing_rad_s",
                         axes(j, e)]
-            fx_step += [f"q1 += -fc{j} * _tanh(w1 / ws{j}) if ax1_{j} else 0.0",
-                        f"q2 += -fc{j} * _tanh(w2 / ws{j}) if ax2_{j} else 0.0"]
+            fx_step += [s.format(j=j) for s in FX_STEP["coulomb"]]
         elif func is ViscousFriction.torques:
             fx_load += [f"e{j} = fx_list[{j}].__self__", f"vc{j} = e{j}.coefficient_nms_rad", axes(j, e)]
-            fx_step += [f"q1 += -vc{j} * w1 if ax1_{j} else 0.0", f"q2 += -vc{j} * w2 if ax2_{j} else 0.0"]
+            fx_step += [s.format(j=j) for s in FX_STEP["viscous"]]
         else:
             fx_load += [f"f{j} = fx_list[{j}]"]
             fx_step += [f"qa, qb = f{j}(p1, p2, w1, w2, ktpa * i1, ktpa * i2)", "q1 += qa", "q2 += qb"]
@@ -705,4 +767,5 @@ def make_batch_runner(plant: "CoupledPlant", servos: Sequence, currents: list):
     exec(compile(src, "<sim_backends.coupled batch runner>", "exec"), ns)
     run = ns["_make_run"](**consts)
     run.source = src
+    run.jit = False
     return run
