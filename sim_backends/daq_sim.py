@@ -12,11 +12,16 @@ Per sample ``j`` at host time ``t_j = t0 + j / rate`` (the simulation's clock is
 ``read_block(n)`` waits (on the shared clock: a virtual clock just jumps) until the block's last sample has been
 acquired and the plant has been integrated past it, so in virtual-clock mode reading the DAQ advances the
 simulation. ``available()`` / ``read_available()`` give what is ready now without waiting.
+
+The rows -> volts conversion (a "pull") runs on the compiled kernel of :mod:`sim_backends.daq_kernel` where numba
+is installed (the ``fast`` extra) and ``RIG_SIM_JIT`` is not ``0``, else on numpy (``_pull``); the two agree to
+~1e-15 relative (pinned by tests/sim_core/test_daq_kernel.py), with the same noise draws.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import socket
 import threading
 from collections import deque
@@ -31,6 +36,8 @@ from drivers.fsm.daq_socket import encode_block
 MAX_RATE_HZ = 41667.0
 NOISE_BLOCK = 4096
 """Samples of noise drawn at a time (``SimDaqSource._noise``)."""
+LAZY_PULL_MAX_ROWS = 4000
+"""``available()`` on a virtual clock counts up to this many new plant rows (1 s at 4 kHz) without pulling them."""
 
 
 @dataclass
@@ -63,6 +70,11 @@ class DaqSimConfig:
         if len(self.setup_com_m) != 3:
             raise ValueError("DAQ setup_com_m must be (x, y, z) in m")
         return self
+
+
+def _jit_wanted() -> bool:
+    """The compiled pull unless ``RIG_SIM_JIT=0`` (checked here so that numba is not even imported then)."""
+    return os.environ.get("RIG_SIM_JIT", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
 def realistic_offsets_v(seed: int, sigma_v: float = 0.01) -> tuple[float, ...]:
@@ -168,6 +180,11 @@ class SimDaqSource(DaqSourceBase):
         self._reader = None
         self.samples_lost = 0
         self._injected_overrun = 0
+        self._use_jit = _jit_wanted()
+        """Take the compiled pull (``sim_backends.daq_kernel``) where it applies; set before ``start()``."""
+        self._kernel = None
+        self._direct_max = 0  # see read_available
+        self._direct: DaqBlock | None = None
 
     # ------------------------------------------------------------------ fault injection
     def inject_overrun(self, lost_samples: int = 1000) -> None:
@@ -197,6 +214,7 @@ class SimDaqSource(DaqSourceBase):
         self._UT = np.zeros((6, 0))
         self._setup_rows_to_volts()
         self._chunks = _SampleBuffer(self.t0_ns, self.rate_hz)
+        self._lazy_available = bool(self.clock.virtual) and hasattr(self.plant, "k")
         self._last_end = 0
         self._pending_lost = 0
 
@@ -218,6 +236,19 @@ class SimDaqSource(DaqSourceBase):
         if not self._sensor_fx:
             c = c + self._offsets[:, 0]  # nothing between the weight and the offsets: one addition
         self._const_v = np.ascontiguousarray(c[:, None])
+        self._kernel = None
+        if self._use_jit:
+            from sim_backends import daq_kernel
+
+            if daq_kernel.available():
+                self._kernel = daq_kernel
+                self._kstate = daq_kernel.new_state()
+                self._kconst = np.ascontiguousarray(c)
+                self._no_noise = np.zeros((6, 0))
+                self._noise_on = self.config.noise_v > 0
+                tab = plant.tables
+                self._ktab = (np.ascontiguousarray(tab._wrench_t), int(tab.n), float(tab.phi0),
+                              float(tab.inv_h), self._side_to_u_t) if self._fast_rows else None
 
     def _stop(self) -> None:
         if self._reader is not None:
@@ -233,11 +264,14 @@ class SimDaqSource(DaqSourceBase):
         wrench's own mixing matrix is folded in), and the samples are interpolated between rows in that space
         (all six channels with one index look-up) -- linear maps commute with the linear interpolation, so
         the volts equal ``A (interp(W) + setup) + offsets`` to rounding (~1e-15 relative; pinned against the
-        per-component ``np.interp`` reference in tests/sim_core)."""
+        per-component ``np.interp`` reference in tests/sim_core). With the compiled kernel the rest is
+        :meth:`_pull_compiled`."""
         first, rows = self._reader.take()
         if self._reader.lost:
             self._pending_lost += self._reader.lost
             self._reader.lost = 0
+        if self._kernel is not None:
+            return self._pull_compiled(first, rows)
         m = rows.shape[0]
         if m:
             n0 = first - self._k0
@@ -306,6 +340,57 @@ class SimDaqSource(DaqSourceBase):
             self._tw = tw[keep:]
             self._UT = UT[:, keep:]
 
+    def _pull_compiled(self, first: int, rows: np.ndarray) -> None:
+        """:meth:`_pull` on the compiled kernel (``sim_backends.daq_kernel``): the same samples (the same
+        count and time stamps, volts to ~1e-15 relative, the same noise draws). Only the last row is kept
+        between pulls (the kernel's state); no new row means no new sample (the rows cover what they did).
+        Written for few Python operations (a pull is 30..200 rows; the kernel's call costs ~5..25 us)."""
+        m = rows.shape[0]
+        if not m:
+            return
+        if not rows.flags.c_contiguous:
+            rows = np.ascontiguousarray(rows)
+        n0 = first - self._k0
+        period = self._period
+        dts = self._dt_sample_ns
+        delay = self._delay_ns
+        j0 = self._next
+        # samples j with j*dts - delay <= the last row's time (the numpy path's count, the same float operations)
+        j_end = int(math.floor(((n0 + m - 1) * period + delay) / dts + 1e-9)) + 1
+        n = j_end - j0 if j_end > j0 else 0
+        sensor_fx = self._sensor_fx
+        if n and self._noise_on and not sensor_fx:
+            pos = self._noise_pos
+            if pos + n <= self._noise_buf.shape[1]:
+                self._noise_pos = pos + n
+                noise = self._noise_buf
+            else:
+                noise, pos = np.ascontiguousarray(self._noise(n)), 0
+        else:
+            noise, pos = self._no_noise, 0
+        ktab = self._ktab
+        if ktab is not None:
+            V = self._kernel.pull_tables(rows, n0, period, ktab[0], ktab[1], ktab[2], ktab[3], ktab[4], j0, n, dts,
+                                         delay, self._kconst, noise, pos, self._kstate)
+        else:
+            U = np.ascontiguousarray(self.plant.wrench_of(rows[:, 0:2], rows[:, 2:4], rows[:, 4:6]) @ self._row_to_u)
+            V = self._kernel.interp_samples(U, n0, period, j0, n, dts, delay, self._kconst, noise, pos, self._kstate)
+        if not n:
+            return
+        if sensor_fx:
+            t_s = np.arange(j0, j_end) * dts * 1e-9
+            for e in sensor_fx:
+                V = e.apply_volts(V, t_s)
+            V = V + self._offsets
+            if self._noise_on:
+                V += self._noise(n)
+        block = DaqBlock(block_t0_ns(self.t0_ns, j0, self.rate_hz), self.rate_hz, V, j0)
+        self._next = j_end
+        if j0 == self._last_end and n <= self._direct_max:
+            self._direct = block  # read_available hands it out as it is: it is all there is (the buffer is empty)
+        else:
+            self._chunks.push(block)
+
     def _noise(self, m: int) -> np.ndarray:
         """The next ``m`` samples' noise (6, m) [V]: ``noise_v * standard_normal``, drawn ``NOISE_BLOCK`` samples
         at a time (the noise does not depend on the plant, so it can be drawn ahead; the generator's stream is
@@ -373,20 +458,61 @@ class SimDaqSource(DaqSourceBase):
 
     # ------------------------------------------------------------------ non-blocking
     def available(self) -> int:
-        """Samples per channel ready now (the simulation is brought up to the clock's now first)."""
-        self._require_started()
-        self._catch_up(self.clock.now_ns())
+        """Samples per channel ready now (the simulation is brought up to the clock's now first).
+
+        On a virtual clock the count is computed from the plant's step count, without turning the new rows into
+        samples (the next read does, in one pull: the runner's FSM pump asks every tick and reads once a block
+        is ready), unless more than ``LAZY_PULL_MAX_ROWS`` rows wait (so a source only polled keeps its rows
+        out of the plant history's overrun, as before). The wall-clock ticker's prefetch relies on this call
+        pulling, so there it always does."""
+        if self._closed or not self._started:
+            self._require_started()
+        now = self.clock.now_ns()
+        rt = self.rt
+        with rt.lock:
+            rt.run_events(now)
+            rt.advance_to(now)
+            if self._lazy_available:
+                k = self.plant.k  # rows recorded: steps k0 .. k-1
+                if k - self._reader.pos <= LAZY_PULL_MAX_ROWS:
+                    return self._samples_covered(k - self._k0) - self._last_end
+            self._pull()
         return self._chunks._contiguous()
+
+    def _samples_covered(self, n_rows: int) -> int:
+        """How many samples (from index 0) ``n_rows`` plant rows since the start cover: those ``j`` with
+        ``j * dts - delay <= (n_rows - 1) * period`` (the pull's count, the same float operations)."""
+        if n_rows <= 0:
+            return self._next
+        return max(self._next, int(math.floor(((n_rows - 1) * self._period + self._delay_ns) / self._dt_sample_ns
+                                              + 1e-9)) + 1)
 
     def read_available(self, max_n: int | None = None) -> DaqBlock | None:
         """Whatever samples are ready now (at most ``max_n``), or None; never waits."""
-        self._require_started()
-        self._catch_up(self.clock.now_ns())
-        self._check_lost()
-        avail = self._chunks._contiguous()
-        if avail == 0:
-            return None
-        block = self._chunks.pop(min(avail, max_n) if max_n else avail, partial=True)
+        if self._closed or not self._started:
+            self._require_started()
+        now = self.clock.now_ns()
+        rt = self.rt
+        with rt.lock:  # _catch_up, inlined (the runner's FSM pump calls this every tick)
+            rt.run_events(now)
+            rt.advance_to(now)
+            # the compiled pull may hand its block back instead of pushing it when the buffer is empty and the
+            # block fits in max_n (then it is what the pop below would return: no push/pop round trip)
+            self._direct_max = max_n if max_n else 1 << 62
+            try:
+                self._pull()
+            finally:
+                self._direct_max = 0
+            block, self._direct = self._direct, None
+        if self._injected_overrun or self._pending_lost:
+            if block is not None:
+                self._chunks.push(block)  # kept for the read after the overrun, as any buffered sample
+            self._check_lost()
+        if block is not None:
+            self._last_end = block.end_index
+            return block
+        # a partial pop takes what is there (at most max_n), None when nothing is: one buffer round trip
+        block = self._chunks.pop(max_n if max_n else 1 << 62, partial=True)
         if block is None:
             return None
         self._last_end = block.end_index
