@@ -100,6 +100,37 @@ class SimRuntime:
             for t_ns, fn in items:
                 push(ev, (int(t_ns), next(seq), fn))
 
+    def caught_up(self, t_ns: int) -> bool:
+        """Whether no event is due at or before ``t_ns``. Then ``run_events(t_ns)`` has nothing to run, and this
+        does what it would: everything up to ``t_ns`` counts as processed (``processed_ns``). Lock-free (a list
+        read is atomic), so a wire link may ask under its own lock (lock order: the runtime's, then a link's);
+        an event scheduled by another thread meanwhile is seen at the next look."""
+        ev = self._events
+        if ev and ev[0][0] <= t_ns:
+            return False
+        if t_ns > self.processed_ns and not self._in_events:
+            self.processed_ns = t_ns
+        return True
+
+    def done_through(self, t_ns: int) -> bool:
+        """Whether every event due at or before ``t_ns`` has been run and none is running now (a wire link's
+        byte arrived by then whose event is gone -- an exception escaped it -- is to be handed over directly)."""
+        return t_ns <= self.processed_ns and not self._in_events
+
+    def schedule_each(self, times: list[int], fn: Callable[[int], None]) -> None:
+        """``schedule(t, fn)`` for each (int) ``t`` of ``times``, in order, in one go (a wire link's commands of
+        one host write: one handler that knows which command is next)."""
+        n = len(times)
+        with self.lock:
+            ev = self._events
+            if len(ev) <= 4 * n:  # a small heap: the entries appended in C, then the heap rebuilt (O(len))
+                ev.extend(zip(times, itertools.islice(self._seq, n), itertools.repeat(fn, n)))
+                heapq.heapify(ev)
+            else:
+                push, seq = heapq.heappush, self._seq
+                for t_ns in times:
+                    push(ev, (t_ns, next(seq), fn))
+
     def next_event_ns(self) -> int | None:
         ev = self._events
         try:
@@ -111,12 +142,9 @@ class SimRuntime:
         """Process scheduled events in time order (all of them, or those due by ``until_ns``), integrating
         the plant up to each one first. This is what makes two drives written back to back see their bytes
         in true-time order, whichever line the host wrote first."""
+        if until_ns is not None and self.caught_up(until_ns):
+            return  # nothing due (the common case): no lock round trip; a racing schedule() is seen next time
         ev = self._events
-        if until_ns is not None and (not ev or ev[0][0] > until_ns):
-            # nothing due (the common case): no lock round trip; a racing schedule() is seen next time
-            if until_ns > self.processed_ns and not self._in_events:
-                self.processed_ns = until_ns
-            return
         with self.lock:
             if self._in_events:
                 return

@@ -12,25 +12,33 @@ Cost model (the in-process simulator must run many times faster than real time):
 terminator, so a line costs ONE scheduled runtime event per command (at its terminator's arrival), not one per
 byte. The other bytes wait in the link (``_to_drive``) and are handed to the drive lazily, in order, with their
 own arrival times: by their command's event, or once the runtime has processed events up to their arrival
-(``SimRuntime.processed_ns``) as soon as anything looks at the link. Towards the host, bytes are kept in runs
-of equally spaced arrivals (``_to_host``: ``[first_arrival_ns, bytes, read_pos]``, one byte time apart), so
-``in_waiting``/``read`` count what has arrived arithmetically. Everything the host sees (bytes and their
+(``SimRuntime.processed_ns``) as soon as anything looks at the link. Towards the host, the bytes are kept in
+one buffer with each byte's arrival beside it (``_rx``, ``_rx_t``: non-decreasing), so ``in_waiting`` is one
+``bisect`` and a read one slice, whatever the runs of the answers. Everything the host sees (bytes and their
 virtual arrival times), the order of the random draws of the fault injection and what the drive executes when
 are the same as handing every byte to the drive as its own event (pinned by ``tests/sim_transport``).
 
-Per host call: ``ready_count``/``pop_ready`` skip the runtime when no event is due (its early out inlined),
-``read_virtual`` (the handler's read on a virtual clock) pops bytes that are there already under one lock, a
-host write schedules its terminators in one ``SimRuntime.schedule_many`` (found by ``bytes.find``), and a
-terminator's event runs under the runtime's lock without taking it again.
+The command path (~36k commands in the quick sweep): a host write in the fast case (no line faults, 7-bit bytes,
+nothing pending, the runtime not yet at its first byte) splits the line into its commands, queues them in the
+link (``_commands``) and schedules one event each with ONE handler (``SimRuntime.schedule_each``); the event
+(``_on_command``) hands the drive the whole command under the runtime's lock, which is the drive's
+(``WhistleDrive.receive_command_held``: a plain query met before is answered from the drive's reply cache), and
+queues the answer in closed form. Anything else -- faults switched on meanwhile, a command split across writes,
+bytes already handed over by a catch-up -- takes the general per-terminator path (``_on_terminator``).
+Per host call: ``ready_count``/``pop_ready`` ask ``SimRuntime.caught_up`` (nothing due: no ``run_events``
+call), and ``read_virtual`` (the handler's read on a virtual clock) pops bytes that are there already under one
+lock.
 """
 
 from __future__ import annotations
 
 import random
 import threading
+from bisect import bisect_right
 from collections import deque
 from dataclasses import dataclass
 from functools import partial
+from math import log as _log
 
 import serial
 
@@ -121,12 +129,18 @@ class WireLink:
         self.connected = True
         self._rng = random.Random(self.config.seed)
         self._lock = threading.Lock()
-        # towards the host: runs of bytes one byte time apart, [first_arrival_ns, bytearray, next unread index]
-        self._to_host: deque[list] = deque()
+        # towards the host: the bytes queued (arrived or not) and each one's arrival (non-decreasing), from the
+        # first unread one (index _rx_pos) on; emptied whenever the host has read all
+        self._rx = bytearray()
+        self._rx_t: list[int] = []
+        self._rx_pos = 0
         # towards the drive, not yet handed to it:
         # [first_arrival_ns, bytes, next index, stream index of byte 0, stream index after the held bytes]
         self._to_drive: deque[list] = deque()
         self._stream = 0  # stream index of the next byte queued towards the drive
+        # the commands of host_write's fast case not yet executed, in order: (segment of _to_drive, index of the
+        # command's first byte in it, index of its terminator, its text); each has its _on_command event
+        self._commands: deque[tuple] = deque()
         self._host_tx_free = 0
         self._drive_tx_free = 0
         self._last_arrival = 0
@@ -144,6 +158,8 @@ class WireLink:
                                         and getattr(self._runtime, "lock", None) is self._drive_lock)
         self._receive_text = getattr(drive, "receive_text", None)
         self._receive_command = getattr(drive, "receive_command", None)
+        # the same for a caller holding the drive's lock: a runtime event where that is the runtime's
+        self._command_held = getattr(drive, "receive_command_held", None) if self._events_hold_drive_lock else None
 
     @property
     def stats(self) -> WireStats:
@@ -157,7 +173,7 @@ class WireLink:
         self._catch_up()
         with self._lock:
             self.connected = False
-            self._to_host.clear()
+            self._rx_clear()
 
     def reconnect(self) -> None:
         self._catch_up()
@@ -197,7 +213,8 @@ class WireLink:
         if self._to_drive:
             self._catch_up()
         byte = self._byte_ns
-        events: list[tuple[int, int]] = []
+        events: list[tuple[int, int]] = []  # (arrival, stream index): to _on_terminator
+        arrivals: list[int] = []  # the fast case's commands' terminators: one _on_command event each
         with self._lock:
             if not self.connected:
                 raise LinkDisconnected("simulated drive disconnected (cable pulled)")
@@ -211,7 +228,41 @@ class WireLink:
             if not n:
                 self._host_tx_free = t
                 return t
-            if not mismatch and not cfg.drop_prob and not cfg.corrupt_prob:
+            clean = not mismatch and not cfg.drop_prob and not cfg.corrupt_prob
+            if (clean and self._command_held is not None and t + byte > runtime.processed_ns and data.isascii()
+                    and not self._to_drive):
+                # the fast case (the runner's lines): one segment, each command one event straight to
+                # _on_command with its text (nothing held: the runtime has not reached the first byte yet)
+                t0 = t + byte
+                base = self._stream
+                self._stream = base + n
+                t += n * byte
+                self._host_tx_free = t
+                seg = [t0, data, 0, base, base, True]
+                self._to_drive.append(seg)
+                pending = self._commands
+                start = 0
+                if b"\r" not in data:
+                    texts = data.split(b";")
+                    texts.pop()  # (what follows the last ';': a command's beginning, or nothing)
+                    for text in texts:
+                        k = start + len(text)
+                        arrivals.append(t0 + k * byte)
+                        pending.append((seg, start, k, text))
+                        start = k + 1
+                else:
+                    k_sc = data.find(b";")
+                    k_cr = data.find(b"\r")
+                    while k_sc >= 0 or k_cr >= 0:
+                        if k_cr < 0 or 0 <= k_sc < k_cr:
+                            k, k_sc = k_sc, data.find(b";", k_sc + 1)
+                        else:
+                            k, k_cr = k_cr, data.find(b"\r", k_cr + 1)
+                        arrivals.append(t0 + k * byte)
+                        pending.append((seg, start, k, data[start:k]))
+                        start = k + 1
+                runs = ()
+            elif clean:
                 runs = ((t + byte, data, self._stream),)
                 self._stream += n
                 t += n * byte
@@ -260,6 +311,8 @@ class WireLink:
         if events:
             on_term = self._on_terminator
             runtime.schedule_many([(t_term, partial(on_term, idx)) for t_term, idx in events])
+        if arrivals:
+            runtime.schedule_each(arrivals, self._on_command)
         return t
 
     def _host_write_immediate(self, data: bytes, now: int, host_baud: int | None) -> int:
@@ -340,54 +393,115 @@ class WireLink:
             if locked:
                 lock.release()
 
+    def _on_command(self, t_ns: int) -> None:
+        """The runtime reached the terminator of the next command that ``host_write`` queued on its fast case
+        (``_commands``, in order: one event each, ``t_ns`` its arrival): byte ``k`` of ``seg``, the command's
+        text ``text`` from byte ``start`` on. As long as the link is as that write left
+        it -- every byte before the command handed to the drive, none of the command's yet, still no line
+        faults -- the drive takes the command in one call (under the runtime's lock, which is the drive's) and
+        its echo and answer are queued in closed form (``_answer``); otherwise ``_on_terminator`` hands over
+        the bytes up to the terminator, in general."""
+        seg, start, k, text = self._commands.popleft()
+        q = self._to_drive
+        cfg = self.config
+        if q and q[0] is seg and seg[2] == start and not cfg.drop_prob and not cfg.corrupt_prob:
+            chunk = seg[1]
+            echoed, out = self._command_held(text, chunk[k], t_ns)
+            if k + 1 < len(chunk):
+                seg[2] = k + 1
+            else:
+                q.popleft()
+            if echoed or len(out) < 2:
+                if out or echoed:
+                    self._answer(text if echoed else b"", seg[0] + start * self._byte_ns, out, t_ns)
+                return
+            # the common case, an answer of two or more bytes and no echo: _answer's closed form inlined
+            # (reply_arrivals and _jitter_ns, the same arithmetic and random draws; tests/sim_transport pin it)
+            m = len(out)
+            lock = self._lock
+            lock.acquire()
+            try:
+                if not self.connected:
+                    return
+                byte = self._byte_ns
+                stall = self._stall_until
+                depart = t_ns if t_ns > stall else stall
+                if depart < self._drive_tx_free:
+                    depart = self._drive_tx_free
+                free = depart + byte
+                lat = self._latency_ns
+                a0 = free + lat
+                if a0 < self._last_arrival:
+                    a0 = self._last_arrival
+                depart = t_ns + self._processing_ns
+                jit_us = cfg.jitter_us
+                if jit_us > 0:  # (_jitter_ns)
+                    depart += int(-_log(1.0 - self._rng.random()) / (1.0 / jit_us) * 1000)
+                if depart < stall:
+                    depart = stall
+                if depart < free:
+                    depart = free
+                a1 = depart + byte + lat
+                if a1 < a0:
+                    a1 = a0
+                last = a1 + (m - 2) * byte
+                self._rx += out
+                times = self._rx_t
+                times.append(a0)
+                times.extend(range(a1, last + 1, byte) if byte else (a1,) * (m - 1))
+                self._drive_tx_free = depart + (m - 1) * byte
+                self._last_arrival = last
+                self._stats.drive_bytes += m
+            finally:
+                lock.release()
+            return
+        self._on_terminator(seg[3] + k, t_ns)
+
     def _command_fast(self, text: bytes, term: int, t_text: int, t_term: int) -> None:
         """One command on the fast path (no line faults, plain characters): the drive takes ``text`` (its first
         character arriving at ``t_text``, one byte time apart) and the terminator at ``t_term``; what it sends
-        back is queued in closed form -- the same arrivals as ``_queue_echo_run`` then ``_queue_from_drive``."""
+        back is queued in closed form (``_answer``)."""
         echoed, out = self._receive_command(text, term, t_term)
-        with self._lock:
+        if out or echoed:
+            self._answer(text if echoed else b"", t_text, out, t_term)
+
+    def _answer(self, echo: bytes, t_text: int, out: bytes, t_term: int) -> None:
+        """Queue towards the host the echo ``echo`` of a command's characters (the first produced at ``t_text``,
+        one byte time apart) and what its terminator produced at ``t_term``, ``out``: the same arrivals as
+        ``_queue_echo_run`` then ``_queue_from_drive`` (no line faults)."""
+        n_text = len(echo)
+        m = len(out)
+        lock = self._lock
+        lock.acquire()
+        try:
             if not self.connected:
                 return
             byte, lat = self._byte_ns, self._latency_ns
             stall, free, last = self._stall_until, self._drive_tx_free, self._last_arrival
-            q = self._to_host
-            tail = q[-1] if q else None
-            # when a byte appended to the last run towards the host would arrive (None: no run to extend)
-            tail_end = tail[0] + len(tail[1]) * byte if tail is not None else None
-            n_text = len(text) if echoed else 0
-            if n_text:
+            times = self._rx_t
+            if n_text:  # the characters' echo (as _queue_echo_run)
                 depart = t_text if t_text > stall else stall
                 if depart < free:
                     depart = free
                 a = depart + byte + lat
                 if a < last:
                     a = last
-                if tail_end == a:
-                    tail[1] += text
-                else:
-                    tail = [a, bytearray(text), 0]
-                    q.append(tail)
-                tail_end = a + n_text * byte
+                self._rx += echo
+                times.extend(range(a, a + n_text * byte, byte) if byte else (a,) * n_text)
                 free = depart + n_text * byte
                 last = a + (n_text - 1) * byte
-            m = len(out)
-            if m:
+            if m:  # what the terminator produced (as _queue_from_drive)
                 a0, a1, free, last = reply_arrivals(t_term, m, stall, free, last, byte, lat, self._processing_ns,
-                                                    self._jitter_ns(m))
-                if a1 is None or a1 == a0 + byte:  # one byte, or back to back: one run
-                    if tail_end == a0:
-                        tail[1] += out
-                    else:
-                        q.append([a0, bytearray(out), 0])
-                else:  # the first byte (the terminator's echo, say), then the rest after the delay
-                    if tail_end == a0:
-                        tail[1].append(out[0])
-                    else:
-                        q.append([a0, bytearray(out[:1]), 0])
-                    q.append([a1, bytearray(out[1:]), 0])
+                                                    self._jitter_ns(m) if m > 1 else 0)
+                self._rx += out
+                times.append(a0)
+                if m > 1:
+                    times.extend(range(a1, last + 1, byte) if byte else (a1,) * (m - 1))
             self._drive_tx_free = free
             self._last_arrival = last
             self._stats.drive_bytes += n_text + m
+        finally:
+            lock.release()
 
     def _catch_up(self) -> None:
         """Hand the drive every waiting byte that arrived by the time the runtime has processed its events to
@@ -481,109 +595,104 @@ class WireLink:
         still find the simulation at that time."""
         rt = self._runtime
         if rt is not None:
-            rt.run_events(until_ns)  # (its own early out when nothing is due: no lock round trip)
+            if not rt.caught_up(until_ns):  # (no lock round trip when nothing is due)
+                rt.run_events(until_ns)
             if self._to_drive:
                 self._catch_up()
+
+    def _rx_clear(self) -> None:
+        """Forget every byte queued towards the host. Link lock held."""
+        self._rx.clear()
+        self._rx_t.clear()
+        self._rx_pos = 0
+
+    def _rx_take(self, end: int) -> bytes:
+        """The unread bytes up to index ``end`` (exclusive), now read. Link lock held."""
+        pos = self._rx_pos
+        rx = self._rx
+        if end >= len(rx):
+            out = bytes(rx) if pos == 0 else bytes(rx[pos:])
+            rx.clear()
+            self._rx_t.clear()
+            self._rx_pos = 0
+            return out
+        out = bytes(rx[pos:end])
+        if end > 4096:  # a host that never reads all: drop what it has read
+            del rx[:end]
+            del self._rx_t[:end]
+            end = 0
+        self._rx_pos = end
+        return out
 
     def pop_ready(self, t_ns: int | None = None, max_bytes: int | None = None) -> bytes:
         """Bytes that have reached the host by ``t_ns`` (at most ``max_bytes``)."""
         now = t_ns if type(t_ns) is int else self._now(t_ns)
-        self._pump(now)
-        byte = self._byte_ns
-        with self._lock:
+        rt = self._runtime
+        if rt is not None:  # (_pump inlined; run_events only when something is due)
+            if not rt.caught_up(now):
+                rt.run_events(now)
+            if self._to_drive:
+                self._catch_up()
+        lock = self._lock
+        lock.acquire()
+        try:
             if not self.connected:
                 raise LinkDisconnected("simulated drive disconnected (cable pulled)")
-            q = self._to_host
-            if not q:
+            times = self._rx_t
+            pos = self._rx_pos
+            if pos >= len(times) or times[pos] > now or max_bytes == 0:
                 return b""
-            want = -1 if max_bytes is None else max_bytes
-            if not want:
-                return b""
-            seg = q[0]
-            a0, buf, pos = seg
-            if now < a0 + pos * byte:
-                return b""
-            n = len(buf)
-            end = n if byte == 0 else min(n, (now - a0) // byte + 1)
-            if want > 0 and end - pos > want:
-                end = pos + want
-            if end < n or len(q) == 1 or want == end - pos:
-                # the common case: all that is due is in the first run (one slice, no join)
-                if end >= n:
-                    q.popleft()
-                    return bytes(buf) if pos == 0 else bytes(buf[pos:])
-                seg[2] = end
-                return bytes(buf[pos:end])
-            parts = [buf[pos:end]]
-            if want > 0:
-                want -= end - pos
-            q.popleft()
-            while q and want:
-                seg = q[0]
-                a0, buf, pos = seg
-                n = len(buf)
-                if now < a0 + pos * byte:
-                    break
-                end = n if byte == 0 else min(n, (now - a0) // byte + 1)
-                if want > 0 and end - pos > want:
-                    end = pos + want
-                parts.append(buf[pos:end])
-                if want > 0:
-                    want -= end - pos
-                if end >= n:
-                    q.popleft()
-                else:
-                    seg[2] = end
-                    break
-            return b"".join(parts)
+            end = bisect_right(times, now, pos)
+            if max_bytes is not None and end - pos > max_bytes:
+                end = pos + max_bytes
+            return self._rx_take(end)
+        finally:
+            lock.release()
 
     def ready_count(self, t_ns: int | None = None) -> int:
+        """How many bytes have reached the host by ``t_ns`` and are not read yet (``in_waiting``)."""
         now = t_ns if type(t_ns) is int else self._now(t_ns)
-        self._pump(now)
-        byte = self._byte_ns
-        with self._lock:
+        rt = self._runtime
+        if rt is not None:  # (_pump inlined; run_events only when something is due)
+            if not rt.caught_up(now):
+                rt.run_events(now)
+            if self._to_drive:
+                self._catch_up()
+        lock = self._lock
+        lock.acquire()
+        try:
             if not self.connected:
                 raise LinkDisconnected("simulated drive disconnected (cable pulled)")
-            count = 0
-            for a0, buf, pos in self._to_host:
-                n = len(buf)
-                if now < a0 + pos * byte:
-                    break
-                end = n if byte == 0 else min(n, (now - a0) // byte + 1)
-                count += end - pos
-                if end < n:
-                    break
-            return count
+            times = self._rx_t
+            pos = self._rx_pos
+            if pos >= len(times) or times[pos] > now:
+                return 0
+            return bisect_right(times, now, pos) - pos
+        finally:
+            lock.release()
 
     def read_virtual(self, n: int, deadline_ns: int, clock) -> bytes:
         """A host's blocking read of ``n`` bytes on a virtual clock: ``clock`` jumps to when the ``n``-th unread
         byte arrives (or to ``deadline_ns``), then what has arrived by then is returned (at most ``n`` bytes).
         The same as ``arrival_of`` + ``clock.sleep_until_ns`` + ``pop_ready``, in one call."""
         t = None
-        q = self._to_host
-        if q and not self._to_drive and n > 0:
-            # the common case: the bytes asked for are queued already (arrival_of's first look, inlined), and
-            # if they have arrived by now with no runtime event due, popped under the same lock (pop_ready's
-            # result then: the first n unread bytes)
+        if n > 0 and not self._to_drive:
+            # the common case: the bytes asked for are queued already (arrival_of's first look), and if they
+            # have arrived by now with no runtime event due, popped under the same lock (pop_ready's result
+            # then: the first n unread bytes)
             now = clock.now_ns()
             rt = self._runtime
-            with self._lock:
-                if q and self.connected:
-                    seg = q[0]
-                    a0, buf, pos = seg
-                    end = pos + n
-                    if end <= len(buf):
-                        t = a0 + (end - 1) * self._byte_ns
-                        if t <= now and t <= deadline_ns:
-                            ev = rt._events if rt is not None else None
-                            if not ev or ev[0][0] > now:
-                                if rt is not None and now > rt.processed_ns and not rt._in_events:
-                                    rt.processed_ns = now  # what pop_ready's run_events(now) would do
-                                if end >= len(buf):
-                                    q.popleft()
-                                    return bytes(buf) if pos == 0 else bytes(buf[pos:])
-                                seg[2] = end
-                                return bytes(buf[pos:end])
+            lock = self._lock
+            lock.acquire()
+            try:
+                times = self._rx_t
+                k = self._rx_pos + n - 1
+                if k < len(times) and self.connected:
+                    t = times[k]
+                    if t <= now and t <= deadline_ns and (rt is None or rt.caught_up(now)):
+                        return self._rx_take(k + 1)
+            finally:
+                lock.release()
         if t is None or t > deadline_ns:
             t = self.arrival_of(n, deadline_ns)
             if t is None:
@@ -598,10 +707,8 @@ class WireLink:
         """When the last byte now queued towards the host arrives (None: nothing queued)."""
         self._catch_up()
         with self._lock:
-            if not self._to_host:
-                return None
-            a0, buf, _ = self._to_host[-1]
-            return a0 + (len(buf) - 1) * self._byte_ns
+            times = self._rx_t
+            return times[-1] if self._rx_pos < len(times) else None
 
     def next_arrival_ns(self) -> int | None:
         """When the next byte reaches the host, or (bytes still on their way to the drive) when the
@@ -610,9 +717,8 @@ class WireLink:
             self._pump(self.clock.now_ns())
         times = []
         with self._lock:
-            if self._to_host:
-                a0, _, pos = self._to_host[0]
-                times.append(a0 + pos * self._byte_ns)
+            if self._rx_pos < len(self._rx_t):
+                times.append(self._rx_t[self._rx_pos])
             own = self._pending_head_ns()
             if own is not None:
                 times.append(own)
@@ -624,13 +730,9 @@ class WireLink:
 
     def _unread_arrival(self, n: int) -> int | None:
         """Arrival of the ``n``-th unread byte queued towards the host (None: fewer queued). Link lock held."""
-        byte = self._byte_ns
-        for a0, buf, pos in self._to_host:
-            k = len(buf) - pos
-            if n <= k:
-                return a0 + (pos + n - 1) * byte
-            n -= k
-        return None
+        k = self._rx_pos + n - 1
+        times = self._rx_t
+        return times[k] if k < len(times) else None
 
     def arrival_of(self, n: int, horizon_ns: int) -> int | None:
         """When the ``n``-th byte not yet read reaches the host — simulating ahead as far as needed, but not
@@ -654,7 +756,7 @@ class WireLink:
                 return None
             nxt = rt.next_event_ns()
             if own is not None and (nxt is None or own < nxt):
-                if own <= rt.processed_ns and not rt._in_events:
+                if rt.done_through(own):
                     # a terminator (or held byte) whose event is gone (an exception escaped an event):
                     # hand it over now rather than wait for ever
                     self._feed_stuck_head()
@@ -690,14 +792,10 @@ class WireLink:
 
     def _append_to_host(self, arrival: int, data) -> None:
         """Queue ``data`` towards the host, its first byte arriving at ``arrival``, the rest one byte apart."""
-        q = self._to_host
-        if q:
-            seg = q[-1]
-            buf = seg[1]
-            if seg[0] + len(buf) * self._byte_ns == arrival:
-                buf += data
-                return
-        q.append([arrival, bytearray(data), 0])
+        byte = self._byte_ns
+        n = len(data)
+        self._rx += data
+        self._rx_t.extend(range(arrival, arrival + n * byte, byte) if byte else (arrival,) * n)
 
     def _queue_echo_run(self, echo: bytes, t_first: int) -> None:
         """The echo of a run of plain characters, byte k produced at ``t_first + k`` byte times (one answer of
@@ -724,7 +822,8 @@ class WireLink:
         """The random extra delay of an answer of ``n`` bytes (drawn only for answers longer than one byte)."""
         jit_us = self.config.jitter_us
         if jit_us > 0 and n > 1:
-            return int(self._rng.expovariate(1.0 / jit_us) * 1000)
+            # random.expovariate(1.0 / jit_us)'s own formula, without its call (the same draws, bit for bit)
+            return int(-_log(1.0 - self._rng.random()) / (1.0 / jit_us) * 1000)
         return 0
 
     def _queue_from_drive(self, out: bytes, t_ns: int) -> None:
@@ -737,15 +836,10 @@ class WireLink:
             # closed form of the per-byte rule below: the first byte when ready, the rest back to back
             a0, a1, free, last = reply_arrivals(t_ns, n, self._stall_until, self._drive_tx_free, self._last_arrival,
                                                 byte, lat, self._processing_ns, jitter)
-            q = self._to_host
-            tail = q[-1] if q else None
-            pieces = ((a0, out),) if a1 is None or a1 == a0 + byte else ((a0, out[:1]), (a1, out[1:]))
-            for a, data in pieces:
-                if tail is not None and tail[0] + len(tail[1]) * byte == a:
-                    tail[1] += data
-                else:
-                    tail = [a, bytearray(data), 0]
-                    q.append(tail)
+            self._rx += out
+            self._rx_t.append(a0)
+            if n > 1:
+                self._rx_t.extend(range(a1, last + 1, byte) if byte else (a1,) * (n - 1))
             self._drive_tx_free, self._last_arrival = free, last
             self._stats.drive_bytes += n
             return

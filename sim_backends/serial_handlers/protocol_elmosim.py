@@ -32,7 +32,10 @@ class Serial(SerialBase):
         self.clock = self._link.clock
         self._virtual = bool(getattr(self.clock, "virtual", False))
         self._ready_count = self._link.ready_count  # bound once: in_waiting is called per chunk read
-        self._read_virtual = getattr(self._link, "read_virtual", None)  # (links of other shapes: the general path)
+        self._now_ns = self.clock.now_ns
+        # a virtual clock's read in one call (links of other shapes, or on another clock: the general path)
+        read_virtual = getattr(self._link, "read_virtual", None)
+        self._read_virtual = read_virtual if self._virtual and self.clock is self._link.clock else None
         self.is_open = True
         self._reconfigure_port()
 
@@ -51,7 +54,7 @@ class Serial(SerialBase):
         if not self.is_open:
             raise PortNotOpenError()
         try:
-            return self._ready_count(self.clock.now_ns())
+            return self._ready_count(self._now_ns())
         except LinkDisconnected as exc:
             raise SerialException(str(exc)) from None
 
@@ -60,12 +63,12 @@ class Serial(SerialBase):
             raise PortNotOpenError()
         clock = self.clock
         timeout = self._timeout
-        if self._virtual and self._read_virtual is not None and clock is self._link.clock:
+        if self._read_virtual is not None:
             if timeout is None:
                 raise SerialException("read() without timeout on a virtual clock would wait forever")
             # jump straight to when `size` bytes are there (or to the timeout)
             try:
-                return self._read_virtual(size, clock.now_ns() + int(timeout * 1e9), clock)
+                return self._read_virtual(size, self._now_ns() + int(timeout * 1e9), clock)
             except LinkDisconnected as exc:
                 raise SerialException(str(exc)) from None
         start = clock.now_ns()

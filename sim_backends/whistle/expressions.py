@@ -260,6 +260,13 @@ def evaluate(text: str, lookup: Lookup) -> int | float:
     """Evaluate an expression (no whitespace) to an int or a float; raises CommandError."""
     if not text:
         raise CommandError(codes.EC_EMPTY_ASSIGN, "nothing after '='")
+    digits = text[1:] if text[0] == "-" else text
+    if 0 < len(digits) <= 10 and digits.isascii() and digits.isdigit():
+        # a plain decimal integer (``JV=-1234``), the common case: what the parser makes of it, without it
+        v = int(digits)
+        if v > UINT32_MAX:
+            raise CommandError(codes.EC_TOO_LONG_NUMBER, f"integer {digits} exceeds 32 bits")
+        return v if digits is text else check_int(-v)
     p = _Parser(text, lookup)
     v = p.expr()
     if p.i != len(text):

@@ -41,16 +41,24 @@ _QUERIES: dict[str, tuple] = {}
 """Parsed plain queries (``PX``, ``KP[2]``): text -> (name, spec, index), filled by ``_execute`` as it meets them
 (a query parses the same every time: PARAMS is fixed). Bounded by ``_QUERIES_MAX``."""
 _QUERIES_MAX = 512
+_REPLIES: dict[bytes, tuple] = {}
+"""The same queries by their raw bytes as they come off the wire (no whitespace; numeric ones only):
+text -> (reply function ``drive -> b"value;"``, the text as str for the log), filled by ``receive_command``.
+A hit skips decoding, whitespace removal, parsing and formatting through ``_format``. Bounded by
+``_QUERIES_MAX``."""
+_TARGETS: dict[str, tuple] = {}
+"""Parsed left sides of assignments (``JV``, ``KP[2]``): text before the '=' -> (name, spec, index), filled by
+``_execute`` once it has checked them (a left side parses the same every time). Bounded by ``_QUERIES_MAX``."""
+_F32 = struct.Struct("<f")
 
 
 def format_real(x: float) -> str:
     """A real as the simulated drive prints it: the float32 value with up to 7 significant digits and
     always a decimal point (``150.0``, ``0.55``, ``-1.25e-05`` -> ``-1.25e-05`` keeps its point as ``1.25``;
     ``1e-08`` -> ``1.0e-08``)."""
-    if not math.isfinite(x):
-        x = 0.0
-    x = max(-3.4e38, min(3.4e38, x))
-    x = struct.unpack("<f", struct.pack("<f", x))[0]
+    if not -3.4e38 <= x <= 3.4e38:  # (NaN fails every comparison)
+        x = 0.0 if not math.isfinite(x) else (3.4e38 if x > 0 else -3.4e38)
+    x = _F32.unpack(_F32.pack(x))[0]
     s = f"{x:.7g}"
     if "e" in s:
         mant, exp = s.split("e")
@@ -84,6 +92,7 @@ class WhistleDrive:
         self.recorder = Recorder()
         self.recorder.servo = self.servo
         self._lock = getattr(runtime, "lock", None) or threading.RLock()
+        self._last_sample_ns = getattr(runtime, "last_sample_ns", None)  # (None: a runtime without them)
         self._skew = float(config.tm_skew_ppm) * 1e-6
         self._skew_ppm = float(config.tm_skew_ppm)
         self._tm_offset_us = int(config.tm_offset_us)
@@ -160,37 +169,71 @@ class WhistleDrive:
         call. Returns whether the characters were echoed (then the echo is ``text`` itself) and what the
         terminator produced (its echo and the reply)."""
         with self._lock:
-            echo = self.echo
-            buf = self._buf
-            if not buf and (term == 0x3B or term == 0x0D) and len(text) <= self.config.max_line_chars:
-                # the common case: a whole command in one piece -- its text straight to the terminator's
-                # handling (receive_byte(term, t_ns) inlined) instead of char by char through the buffer
+            return self.receive_command_held(text, term, t_ns)
+
+    def receive_command_held(self, text: bytes, term: int, t_ns: int) -> tuple[bool, bytes]:
+        """``receive_command`` for a caller that holds the drive's lock already (a runtime event: the runtime's
+        lock is the drive's)."""
+        echo = self.echo
+        buf = self._buf
+        hit = _REPLIES.get(text)
+        if (hit is not None and not buf and not self._corrupt and not self._overflow
+                and (term == 0x3B or term == 0x0D) and len(text) <= self.config.max_line_chars):
+            # a plain query met before: what _end_of_message does for it, without the parsing
+            reply_fn, raw = hit
+            runtime = self.runtime
+            if t_ns - runtime.t_ns >= runtime.period_ns:  # (advance_to's own early out, without the call)
                 try:
-                    out = _TERM_ECHO[term] if echo else b""
-                    return echo, out + self._end_of_message(int(t_ns), text.decode("latin-1"))
-                except Exception:  # never raise to the wire layer
+                    runtime.advance_to(t_ns)
+                except Exception:
                     self.internal_errors += 1
-                    self._buf = []
-                    self._corrupt = self._overflow = False
-                    return echo, self._error_bytes(codes.EC_NO_INTERPRETER_MEANING)
-            if text:
-                room = self.config.max_line_chars - len(buf)
-                if len(text) > room:
-                    self._overflow = True
-                    buf.extend(text[:room].decode("latin-1") if room > 0 else "")
-                else:
-                    buf.extend(text.decode("latin-1"))
-            if term == 0x3B or term == 0x0D:
-                # receive_byte(term, t_ns) for a terminator, inlined (the lock is held already)
-                try:
-                    out = _TERM_ECHO[term] if echo else b""
-                    return echo, out + self._end_of_message(int(t_ns))
-                except Exception:  # never raise to the wire layer
-                    self.internal_errors += 1
-                    self._buf = []
-                    self._corrupt = self._overflow = False
-                    return echo, self._error_bytes(codes.EC_NO_INTERPRETER_MEANING)
-            return echo, self.receive_byte(term, t_ns)
+            self._now_ns = t_ns
+            try:
+                reply = reply_fn(self)
+            except CommandError as exc:
+                reply = self._reply_error(t_ns, raw, exc.code)
+            except Exception:
+                self.internal_errors += 1
+                reply = self._reply_error(t_ns, raw, codes.EC_NO_INTERPRETER_MEANING)
+            else:
+                if self.config.log_commands:
+                    self.log.append((t_ns, raw, reply.decode("latin-1")))
+            return echo, _TERM_ECHO[term] + reply if echo else reply
+        if not buf and (term == 0x3B or term == 0x0D) and len(text) <= self.config.max_line_chars:
+            # the common case: a whole command in one piece -- its text straight to the terminator's
+            # handling (receive_byte(term, t_ns) inlined) instead of char by char through the buffer
+            try:
+                out = _TERM_ECHO[term] if echo else b""
+                raw = text.decode("latin-1")
+                out += self._end_of_message(int(t_ns), raw)
+                if text not in _REPLIES and len(_REPLIES) < _QUERIES_MAX:
+                    q = _QUERIES.get(raw)  # (only a text without whitespace is there as it came)
+                    if q is not None and q[1].kind != STR:
+                        _REPLIES[text] = (_reply_fn(*q), raw)
+                return echo, out
+            except Exception:  # never raise to the wire layer
+                self.internal_errors += 1
+                self._buf = []
+                self._corrupt = self._overflow = False
+                return echo, self._error_bytes(codes.EC_NO_INTERPRETER_MEANING)
+        if text:
+            room = self.config.max_line_chars - len(buf)
+            if len(text) > room:
+                self._overflow = True
+                buf.extend(text[:room].decode("latin-1") if room > 0 else "")
+            else:
+                buf.extend(text.decode("latin-1"))
+        if term == 0x3B or term == 0x0D:
+            # receive_byte(term, t_ns) for a terminator, inlined (the lock is held already)
+            try:
+                out = _TERM_ECHO[term] if echo else b""
+                return echo, out + self._end_of_message(int(t_ns))
+            except Exception:  # never raise to the wire layer
+                self.internal_errors += 1
+                self._buf = []
+                self._corrupt = self._overflow = False
+                return echo, self._error_bytes(codes.EC_NO_INTERPRETER_MEANING)
+        return echo, self.receive_byte(term, t_ns)
 
     def receive(self, data: bytes, t_ns: int) -> bytes:
         """All of ``data`` arriving at the same instant (a convenience for tests)."""
@@ -208,7 +251,7 @@ class WhistleDrive:
             corrupt = self._corrupt
             self._corrupt = self._overflow = False
             return self._reply_error(t_ns, raw, codes.EC_COMMUNICATION if corrupt else codes.EC_RX_OVERFLOW)
-        text = raw.translate(_WHITESPACE)
+        text = raw.translate(_WHITESPACE) if " " in raw or "\t" in raw or "\n" in raw else raw
         if not text:
             return b""  # a bare terminator is echoed and ignored
         runtime = self.runtime
@@ -245,6 +288,15 @@ class WhistleDrive:
         hit = _QUERIES.get(s)
         if hit is not None:  # a query met before: skip the parsing
             return self._format(hit[1], self._get(hit[0], hit[2]))
+        eq = s.find("=")
+        if eq > 0:
+            hit = _TARGETS.get(s[:eq])
+            if hit is not None:  # an assignment to a left side met before: only the value to evaluate
+                name, spec, index = hit
+                expr = s[eq + 1:]
+                if not expr:
+                    raise CommandError(codes.EC_EMPTY_ASSIGN, f"{name}= without a value")
+                return self._set(name, index, self._coerce(spec, evaluate(expr, self._lookup))) or ""
         j = 0
         n = len(s)
         while j < n and s[j].isalpha():
@@ -278,6 +330,8 @@ class WhistleDrive:
             raise CommandError(codes.EC_SYNTAX, f"expected '=' or a terminator after {name}, got {rest[:8]!r}")
         if spec.kind == CMD or not spec.writable:
             raise CommandError(codes.EC_CANNOT_ASSIGN, f"{name} cannot be assigned")
+        if len(_TARGETS) < _QUERIES_MAX:
+            _TARGETS[s[:len(s) - len(rest)]] = (name, spec, index)
         expr = rest[1:]
         if not expr:
             raise CommandError(codes.EC_EMPTY_ASSIGN, f"{name}= without a value")
@@ -605,11 +659,10 @@ class WhistleDrive:
     def reported_px(self) -> int:
         """PX as a query reads it: the encoder at this drive's own latest loop sample (see
         ``SimRuntime.last_sample_ns``), not at the simulation's step grid."""
-        rt = self.runtime
-        if not hasattr(rt, "last_sample_ns"):
+        sample_at = self._last_sample_ns
+        if sample_at is None:
             return self.servo.px
-        t_s = rt.last_sample_ns(self.axis, self._now_ns)
-        angle = rt.angle_at(self.axis, t_s)
+        angle = self.runtime.angle_at(self.axis, sample_at(self.axis, self._now_ns))
         sv = self.servo
         return math.floor(angle * sv.cpr_rad) + sv.pos_offset
 
@@ -645,6 +698,37 @@ class WhistleDrive:
     def reference_counts(self) -> float:
         """The position reference the loop tracks (UM=5), counts."""
         return self.servo.p_ref
+
+
+def _reply_fn(name: str, spec: ParamSpec, index: int | None):
+    """``drive -> b"value;"``: the reply to the plain query ``name[index]`` (INT or REAL), as ``_end_of_message``
+    formats ``_execute``'s value (``str(int(v))`` is ``b"%d" % v`` for an int, a bool or a float alike)."""
+    fast = _REPLY_FNS.get(name)
+    if fast is not None:
+        return fast
+    getter = _GETTERS.get(name)
+    key = (name, index)
+    if spec.kind == REAL:
+        if getter is None:
+            return lambda d: (format_real(float(d.values[key])) + ";").encode("latin-1")
+        return lambda d: (format_real(float(getter(d, index))) + ";").encode("latin-1")
+    if getter is None:
+        return lambda d: b"%d;" % d.values[key]
+    return lambda d: b"%d;" % getter(d, index)
+
+
+def _iq_reply(d: WhistleDrive) -> bytes:
+    sv = d.servo
+    return (format_real(sv.current if sv.motor_on else 0.0) + ";").encode("latin-1")
+
+
+_REPLY_FNS = {
+    # the telemetry queries of every runner tick: their _GETTERS entry and formatting in one function each
+    "PX": lambda d: b"%d;" % wrap_int32(d.reported_px()),
+    "TM": lambda d: b"%d;" % d.tm_us(d._now_ns),
+    "VX": lambda d: b"%d;" % round_half_away(d.servo.vx),
+    "IQ": _iq_reply,
+}
 
 
 def _sn(d: WhistleDrive, i):
