@@ -19,6 +19,7 @@ import errno
 import os
 import select
 import threading
+from itertools import repeat
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -34,12 +35,15 @@ from drivers.elmo.errors import (
     ElmoTimeout,
 )
 from drivers.elmo.protocol import (
+    _SLOW_BYTE,
     ACTION_MNEMONICS,
+    MAX_VALUE_BYTES,
     Command,
     ProtocolViolation,
     Reply,
     ReplyParser,
     Value,
+    _plain_reply,
     encode_line,
     parse_value,
 )
@@ -58,10 +62,9 @@ PACE_FRACTION = 0.6
 # itself (tests/runner/test_runner_noise.py's window, 10 seeds, same simulator): last 1.2 s max 0.058 on vs
 # 0.092 off (mean), RMS 0.023 vs 0.038; on the issue-5 simulator 0.038 vs 0.036 / 0.017 vs 0.016 — no worse
 PACE_MARGIN_BYTES: int | None = 2
-# paced reading on a virtual clock: after the margin's wake, once more to the expected end (a read there returns
-# per byte; on a real port select wakes with the bytes). Off: 16 % fewer reads in-process, but its phase-under-
-# noise figures were not shown to be no worse (10 seeds: last-1.2 s RMS 0.040 vs 0.038 deg off)
-PACE_TO_END_VIRTUAL = False
+# (After the margin's wake the last bytes are read as they come, without asking in_waiting first on a virtual
+# clock: the same reads at the same instants as before. A second sleep to the expected end, once a switch that
+# was off, is gone: it saved no port call over that and woke late for a shorter reply.)
 # Lines whose encoding is kept (bytes, shape, commands as bytes): a tick's few shapes; JV lines differ by value
 LINE_CACHE_SIZE = 64
 # Registers whose value is text; every other query answers a number (anything else is a garbled reply).
@@ -122,11 +125,12 @@ class _InFlight:
     (``PX``, ``KP[2]``) for the line's Sample."""
 
     __slots__ = ("parser", "command_text", "t_write_ns", "deadline_ns", "received", "quiet_ns", "wake_ns", "shape",
-                 "names")
+                 "names", "fd", "info", "texts")
 
-    def __init__(self, parser: ReplyParser, command_text: str, t_write_ns: int, deadline_ns: int,
+    def __init__(self, parser: ReplyParser | None, command_text: str, t_write_ns: int, deadline_ns: int,
                  received: bytearray | None = None, quiet_ns: int | None = None, wake_ns: int | None = None,
-                 shape: str | None = None, names: tuple[str, ...] | None = None) -> None:
+                 shape: str | None = None, names: tuple[str, ...] | None = None, fd: int | None = None,
+                 info: tuple[tuple[bool, ...], bool] | None = None, texts: list[str] | None = None) -> None:
         self.parser = parser
         self.command_text = command_text
         self.t_write_ns = t_write_ns
@@ -136,6 +140,16 @@ class _InFlight:
         self.wake_ns = wake_ns
         self.shape = shape
         self.names = names
+        self.fd = fd  # the POSIX port's file descriptor when the line was written (None: other ports)
+        self.info = info  # (may each reply be text, is the last command an assignment/action); None: unknown
+        self.texts = texts if texts is not None else (parser.commands if parser is not None else [])
+
+    def the_parser(self) -> ReplyParser:
+        """The line's parser; ``parser`` None: an echo-off line's, made now (at first need)."""
+        p = self.parser
+        if p is None:
+            p = self.parser = ReplyParser(self.texts, echo=False)
+        return p
 
 
 def _name(key: Command) -> str:
@@ -143,9 +157,22 @@ def _name(key: Command) -> str:
 
 
 class _Replies(list):
-    """The replies of a line, with their values parsed once (``parsed``)."""
+    """The replies of a line, with their values parsed once (``parsed``) and whether any is an error reply."""
 
+    __slots__ = ("parsed", "has_error")
     parsed: list[Value]
+    has_error: bool
+
+
+def _new_sample(values: dict[str, Value], t_write_ns: int, t_done_ns: int, _new=object.__new__) -> Sample:
+    """``Sample(values, t_write_ns, t_done_ns)`` without the frozen dataclass's ``__init__`` (three
+    ``object.__setattr__`` calls); the same object (equal, same hash and repr). One per drive per tick."""
+    s = _new(Sample)
+    d = s.__dict__
+    d["values"] = values
+    d["t_write_ns"] = t_write_ns
+    d["t_done_ns"] = t_done_ns
+    return s
 
 
 def _sample(cmds: Sequence[Command], replies: Sequence[Reply], t_write_ns: int, t_done_ns: int,
@@ -155,7 +182,7 @@ def _sample(cmds: Sequence[Command], replies: Sequence[Reply], t_write_ns: int, 
         parsed = [parse_value(r.value) for r in replies]
     if names is None:
         names = [_name(c) for c in cmds]
-    return Sample(dict(zip(names, parsed)), t_write_ns, t_done_ns)
+    return _new_sample(dict(zip(names, parsed)), t_write_ns, t_done_ns)
 
 
 def _as_command(item: str | Command) -> Command:
@@ -202,8 +229,8 @@ class ElmoDrive:
         self._closed = False
         self._reply_ns: dict[str, int] = {}  # paced reading: how long the last line of each shape took
         self._reply_len: dict[str, int] = {}  # paced reading: how many bytes its replies were
-        # line text -> (bytes, shape, commands encoded, value keys)
-        self._lines: dict[str, tuple[bytes, str, tuple[bytes, ...], tuple[str, ...]]] = {}
+        # line text -> (bytes, shape, value keys)
+        self._lines: dict[str, tuple[bytes, str, tuple[str, ...]]] = {}
         baud = getattr(port, "baudrate", None) or baudrate
         self._byte_time_s = 10.0 / float(baud)
         # reads block at most this long so that the overall deadline is kept closely
@@ -267,15 +294,20 @@ class ElmoDrive:
         if cached is None:
             if len(self._lines) >= LINE_CACHE_SIZE:  # lines with a new JV value each: keep it bounded
                 self._lines.clear()
+            line = key.encode("ascii") if key else encode_line(commands)  # (encode_line: "nothing to send")
+            kinds = [t[:2].upper() for t in texts]
+            # per reply: may its value be text (an assignment's or action's, a text register's); is the last
+            # command an assignment or action (a value there may be an error byte: ReplyParser.last_may_be_error)
+            info = (tuple(["=" in t or mn in TEXT_REGISTERS or mn in ACTION_MNEMONICS for t, mn in zip(texts, kinds)]),
+                    "=" in texts[-1] or kinds[-1] in ACTION_MNEMONICS)
             cached = self._lines[key] = (
-                encode_line(commands),
-                "".join(c.mnemonic + ("=" if c.value is not None else ";") for c in commands),
-                tuple(t.encode("latin-1") for t in texts),
-                tuple(_name(c) for c in commands))
-        line, shape_key, encoded, names = cached
+                line, "".join([c.mnemonic + ("=" if c.value is not None else ";") for c in commands]),
+                tuple([_name(c) for c in commands]), info)
+        line, shape_key, names, info = cached
         port = self.port
         try:
-            fd = self._posix_fd()
+            # the plain POSIX port (a tty or pty): what _posix_fd says, inlined
+            fd = port.fd if type(port) is _PosixSerial and _PosixSerial is not None and port.is_open else None
             if fd is not None:
                 # POSIX fast path: stale input found by a zero-timeout select instead of the in_waiting ioctl,
                 # the line written by one os.write instead of pyserial's write (timeout objects + a select)
@@ -290,42 +322,76 @@ class ElmoDrive:
                 port.write(line)
         except (serial.SerialException, OSError) as exc:
             raise ElmoConnectionError(self.name, f"write failed ({exc}); is the cable connected?") from exc
-        self.stats.transactions += 1
-        self.stats.bytes_written += len(line)
+        stats = self.stats
+        stats.transactions += 1
+        stats.bytes_written += len(line)
         wake_ns = shape = None
         if quiet_s is not None:
             shape = shape_key
             last = self._reply_ns.get(shape)
             if last is not None:
                 wake_ns = t_write + int(PACE_FRACTION * last)
-        return _InFlight(ReplyParser(texts, echo=self.echo, encoded=encoded), key, t_write,
+        # echo off: the parser is made only if the replies need it (not for a line that comes whole and plain)
+        return _InFlight(ReplyParser(texts, echo=True) if self.echo else None, key, t_write,
                          t_write + int((self.timeout_s if timeout_s is None else timeout_s) * 1e9),
-                         None, None if quiet_s is None else int(quiet_s * 1e9), wake_ns, shape, names)
+                         None, None if quiet_s is None else int(quiet_s * 1e9), wake_ns, shape, names, fd, info,
+                         texts)
 
-    def _receive(self, f: "_InFlight") -> tuple[list[Reply], int, int]:
+    def _receive(self, f: "_InFlight", want_replies: bool = True) -> tuple[list[Reply], int, int]:
+        """Read and parse the replies of the line ``f``; ``want_replies=False``: the values only (``parsed``,
+        ``has_error``) when the line came whole and plain (transact_concurrently builds a Sample of them)."""
         parser, command_text, received = f.parser, f.command_text, f.received
         clock = self.clock
         t_last = 0
         if f.wake_ns is not None and clock.now_ns() < f.wake_ns:
             clock.sleep_until_ns(f.wake_ns)
         # paced reading, after a part of the replies: sleep while most of the rest is on the line (the last
-        # line of this shape had `expect` bytes; wake PACE_MARGIN_BYTES early) instead of once per chunk; on a
-        # virtual clock, if the margin's bytes are still to come, once more until the expected end (there a read
-        # returns as soon as the bytes it asks for, at least one, have arrived: once per byte)
+        # line of this shape had `expect` bytes; wake PACE_MARGIN_BYTES early) instead of once per chunk
         expect = (self._reply_len.get(f.shape) if f.shape is not None and PACE_MARGIN_BYTES is not None
                   else None)
-        end_ns = None  # paced reading: when the rest is expected in full
-        virtual = PACE_TO_END_VIRTUAL and getattr(clock, "virtual", False)
-        fd = self._posix_fd()
+        quiet_ns = f.quiet_ns
+        fd = f.fd
         port = self.port
         read_timeout = port.timeout
-        while not parser.done:
+        read, now_ns = port.read, clock.now_ns
+        # a virtual clock: a read of n bytes returns when the n-th has arrived, so after a read that took all that
+        # had arrived (or waited for its last byte) nothing is waiting at that instant: the next read asks for the
+        # bytes certain to come without asking in_waiting first (the same reads, at the same instants)
+        virtual = fd is None and getattr(clock, "virtual", False)
+        drained = False
+        t_now = 0  # virtual: the clock after the last read
+        # echo off: the chunks are collected and parsed at once when the line can be complete (as many ';' as
+        # replies to come), when a byte needs the parser's byte-by-byte path ('?', CR, LF, above 127) or a value
+        # may be too long — the chunks on which the parser could raise, so its errors come at the same chunk
+        if parser is None:  # echo off, nothing fed yet (the parser made when needed: f.the_parser())
+            defer, left, done = True, len(f.texts), False
+        else:
+            defer, left, done = not parser.echo, len(parser.commands) - parser._i, parser.done
+        fed = len(received)  # bytes of `received` the parser has had
+        semis = 0  # ';' among the bytes collected since `fed`
+        whole = None  # the line's values as bytes, when they came whole and plain (parsed below in one pass)
+        while not done:
+            need = (left - semis) if defer else parser.min_remaining()
             # the read inlined (what _read_some does, without its per-call port checks)
             try:
                 if fd is not None:
                     chunk = _posix_read(fd, read_timeout)
+                elif drained:  # (no sleep since the last read: the clock still reads t_now)
+                    size = need if need > 1 else 1
+                    chunk = read(size)
+                    t_read, t_now = t_now, now_ns()
+                    # nothing left at this instant, unless the bytes were there already (maybe more of them)
+                    drained = len(chunk) < size or t_now != t_read
                 else:
-                    chunk = port.read(max(port.in_waiting, parser.min_remaining(), 1))
+                    n = port.in_waiting
+                    size = n if n > need else (need if need > 1 else 1)
+                    if virtual:
+                        t_read = now_ns()
+                        chunk = read(size)
+                        t_now = now_ns()
+                        drained = size == n or len(chunk) < size or t_now != t_read
+                    else:
+                        chunk = read(size)
             except (serial.SerialException, OSError) as exc:
                 raise ElmoConnectionError(
                     self.name, f"read failed after {command_text!r} ({exc}); the drive or cable was lost"
@@ -333,38 +399,64 @@ class ElmoDrive:
             if chunk:
                 received += chunk
                 try:
-                    parser.feed(chunk)
+                    if defer:
+                        semis += chunk.count(b";")
+                        if _SLOW_BYTE.search(chunk) is not None:
+                            defer = False
+                            parser = f.the_parser()
+                            parser.feed(bytes(received[fed:]) if fed else bytes(received))  # byte by byte
+                            done = parser.done
+                        elif semis >= left or len(received) - fed > MAX_VALUE_BYTES:
+                            defer = False
+                            data = bytes(received[fed:]) if fed else bytes(received)
+                            if (semis == left and not fed and data[-1] == 0x3B and f.info is not None
+                                    and len(data) <= MAX_VALUE_BYTES):
+                                # the whole line, plain, nothing after its last ';': the parser would take
+                                # the pieces between the ';' as the values; kept as bytes (one split) unless
+                                # the last may be an error byte whose '?' is still to come (the parser's way)
+                                whole = data.split(b";")
+                                whole.pop()
+                                last = whole[-1]
+                                if (last != b"" if f.info[1] else
+                                        (len(last) == 1 and not last.isalnum() and last not in b"+-.")):
+                                    whole = None
+                                else:
+                                    done = True
+                            if whole is None:
+                                # plain ASCII, the parser not done, echo off: what feed would do with it
+                                parser = f.the_parser()
+                                parser._feed_values(data)
+                                done = parser.done
+                    else:
+                        parser.feed(chunk)
+                        done = parser.done
                 except ProtocolViolation as exc:
                     raise ElmoProtocolError(str(exc), command_text, bytes(received), self.name) from None
-                if f.quiet_ns is not None:
-                    t_last = clock.now_ns()
-                    if end_ns is not None:
-                        # the margin's bytes were still on their way: once more, to the line's expected end
-                        # (virtual clock only: there a read returns per byte; a real port's select wakes when
-                        # they arrive, as soon as a timer would and without being late for a shorter reply)
-                        if virtual and not parser.done and t_last < end_ns:
-                            clock.sleep_until_ns(end_ns)
-                        end_ns = None  # then every chunk as it comes
-                    elif expect is not None:
+                if quiet_ns is not None:
+                    t_last = t_now if virtual else now_ns()
+                    if expect is not None:
                         rest = expect - len(received)
-                        if rest > 0 and not parser.done:
+                        if rest > PACE_MARGIN_BYTES and not done:
                             end_ns = t_last + int(rest * self._byte_time_s * 1e9)
-                            if rest > PACE_MARGIN_BYTES:
-                                clock.sleep_until_ns(end_ns - int(PACE_MARGIN_BYTES * self._byte_time_s * 1e9))
-                            elif virtual:  # only the margin's bytes left: straight to the expected end
-                                clock.sleep_until_ns(end_ns)
-                                end_ns = None
+                            clock.sleep_until_ns(end_ns - int(PACE_MARGIN_BYTES * self._byte_time_s * 1e9))
+                            drained = False
                         expect = None  # once per line
             else:
                 now = clock.now_ns()
                 if now >= f.deadline_ns:
+                    if defer:
+                        parser = f.the_parser()
+                        parser.feed(bytes(received[fed:]))  # what arrived, for the error's reply count
                     raise ElmoTimeout(command_text, self.timeout_s, bytes(received), self.name)
-                if received and f.quiet_ns is not None and now - t_last >= f.quiet_ns:
+                if received and quiet_ns is not None and now - t_last >= quiet_ns:
+                    if defer:
+                        parser = f.the_parser()
+                        parser.feed(bytes(received[fed:]))
                     raise ElmoProtocolError(
                         f"reply incomplete and the line quiet for {(now - t_last) * 1e-6:.0f} ms "
                         f"({len(parser.replies)} of {len(parser.commands)} replies): a terminator was garbled",
                         command_text, bytes(received), self.name)
-        if parser.pending_semiq:
+        if whole is None and parser.pending_semiq:
             # '<err>;?' order: the '?' may still be on its way
             grace = self.clock.now_ns() + int(SEMIQ_GRACE_BYTES * self._byte_time_s * 1e9) + 2_000_000
             while parser.pending_semiq and self.clock.now_ns() < grace:
@@ -382,18 +474,58 @@ class ElmoDrive:
             self._reply_ns[f.shape] = t_done - f.t_write_ns
             self._reply_len[f.shape] = len(received)
         self.stats.bytes_read += len(received)
+        if whole is not None:
+            parsed = []
+            for k, (p, text_ok) in enumerate(zip(whole, f.info[0])):
+                # int(b"-12") == -12: [-]digits without a decode (parse_value's int for them)
+                if p.isdigit() or (p[:1] == b"-" and p[1:].isdigit()):
+                    parsed.append(int(p))
+                    continue
+                if not p:  # an assignment's or action's answer: parse_value's ''
+                    if not text_ok:
+                        raise ElmoProtocolError(f"garbled value '' for {f.texts[k]!r} (a number was expected)",
+                                                command_text, bytes(received), self.name)
+                    parsed.append("")
+                    continue
+                # [+-]digits.digits (a current, say): parse_value's float for them, without its regex
+                a, dot, b = p.partition(b".")
+                if dot and b.isdigit():
+                    s0 = a[:1]
+                    if a.isdigit() or ((s0 == b"-" or s0 == b"+") and a[1:].isdigit()):
+                        parsed.append(float(p))
+                        continue
+                s = p.decode("ascii")
+                v = parse_value(s)
+                if type(v) is str and not text_ok:
+                    raise ElmoProtocolError(f"garbled value {s!r} for {f.texts[k]!r} (a number was "
+                                            "expected)", command_text, bytes(received), self.name)
+                parsed.append(v)
+            replies = _Replies([_plain_reply(c, p.decode("ascii")) for c, p in zip(f.texts, whole)]
+                               if want_replies else ())
+            replies.parsed = parsed
+            replies.has_error = False
+            return replies, f.t_write_ns, t_done
         replies = _Replies(parser.replies)
         replies.parsed = parsed = []
+        has_error = False
         for rep in replies:
-            v = parse_value(rep.value)
-            parsed.append(v)
-            if type(v) is str and not rep.error:
-                cmd = rep.command
-                mn = cmd[:2].upper()
-                if "=" in cmd or mn in TEXT_REGISTERS or mn in ACTION_MNEMONICS:
-                    continue
-                raise ElmoProtocolError(f"garbled value {rep.value!r} for {cmd!r} (a number was expected)",
-                                        command_text, bytes(received), self.name)
+            s = rep.value
+            # the common case without a call: [-]digits (ASCII: the parser decodes its values as ASCII), the
+            # int parse_value would give
+            if s.isdigit() or (s[:1] == "-" and s[1:].isdigit()):
+                parsed.append(int(s))
+            else:
+                v = parse_value(s)
+                parsed.append(v)
+                if type(v) is str and not rep.error:
+                    cmd = rep.command
+                    mn = cmd[:2].upper()
+                    if not ("=" in cmd or mn in TEXT_REGISTERS or mn in ACTION_MNEMONICS):
+                        raise ElmoProtocolError(f"garbled value {s!r} for {cmd!r} (a number was expected)",
+                                                command_text, bytes(received), self.name)
+            if rep.error:
+                has_error = True
+        replies.has_error = has_error
         return replies, f.t_write_ns, t_done
 
     def _read_some(self, command_text: str, received: bytearray, at_least: int = 1) -> bytes:
@@ -927,12 +1059,14 @@ def transact_concurrently(
     ``timeout_s`` overrides the drives' own timeout for this line (a first, short attempt at a shutdown).
     """
     # the runner's lines are Commands already: converted only when some item is text
-    cmd_lists = [cmds if all(type(c) is Command for c in cmds) else [_as_command(c) for c in cmds]
+    # (a Command, or a subclass, is what _as_command returns unchanged: the same lists either way)
+    cmd_lists = [cmds if all(map(isinstance, cmds, repeat(Command))) else [_as_command(c) for c in cmds]
                  for _, cmds in jobs]
     n_jobs = len(jobs)
     results: list[Sample | ElmoException | None] = [None] * n_jobs
     inflight: list[_InFlight | None] = [None] * n_jobs
     locked: list[bool] = [False] * n_jobs
+    n_ok = 0  # lines answered (their Sample in results)
     try:
         for i in range(n_jobs):
             drive = jobs[i][0]
@@ -949,9 +1083,9 @@ def transact_concurrently(
             f = inflight[i]
             if f is None:
                 continue
-            drive, cmds = jobs[i][0], cmd_lists[i]
+            drive = jobs[i][0]
             try:
-                replies, t_w, t_d = drive._receive(f)
+                replies, t_w, t_d = drive._receive(f, False)
             except (ElmoTimeout, ElmoProtocolError) as exc:
                 if isinstance(exc, ElmoTimeout):
                     drive.stats.timeouts += 1
@@ -963,16 +1097,21 @@ def transact_concurrently(
             except ElmoException as exc:
                 results[i] = exc
                 continue
-            try:
-                drive._raise_on_error(replies)
-            except ElmoException as exc:
-                results[i] = exc
-                continue
-            results[i] = _sample(cmds, replies, t_w, t_d, f.names)
+            if replies.has_error:
+                try:
+                    drive._raise_on_error(replies)
+                except ElmoException as exc:
+                    results[i] = exc
+                    continue
+            # through _sample, the one place every reply line becomes a Sample (a seam the fault matrix uses)
+            results[i] = _sample(cmd_lists[i], replies, t_w, t_d, f.names)
+            n_ok += 1
     finally:
         for i, (drive, _) in enumerate(jobs):
             if locked[i]:
                 drive._lock.release()
+    if n_ok == n_jobs:
+        return results  # type: ignore[return-value]
     # retry failed idempotent lines one by one (the normal path with its retries)
     for i, ((drive, _), cmds) in enumerate(zip(jobs, cmd_lists)):
         r = results[i]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Iterable, Sequence, Union
 
 Value = Union[int, float, str]
@@ -44,15 +45,11 @@ class Command:
     index: int | None = None
     value: Value | None = None
 
-    @property
+    @cached_property
     def text(self) -> str:
-        """The encoded command (computed once; a Command is immutable)."""
-        try:
-            return self.__dict__["_text"]
-        except KeyError:
-            t = encode_command(self.mnemonic, self.index, self.value)
-            object.__setattr__(self, "_text", t)
-            return t
+        """The encoded command (computed once, at first use; a Command is immutable). Kept in the instance's
+        ``__dict__``, so later reads are plain attribute reads (a telemetry line reads half a dozen per tick)."""
+        return encode_command(self.mnemonic, self.index, self.value)
 
     @property
     def is_query(self) -> bool:
@@ -189,11 +186,12 @@ class ReplyParser:
 
     def __init__(self, commands: Sequence[str], echo: bool = True, encoded: Sequence[bytes] | None = None) -> None:
         self.commands = list(commands)
-        # ``encoded``: the commands as bytes, if the caller has them already (the driver caches a line's)
-        self._cmd_bytes = encoded if encoded is not None else [c.encode("latin-1") for c in self.commands]
+        # ``encoded``: the commands as bytes, if the caller has them already; needed with echo on only (the echo
+        # is compared with them)
+        self._cmd_bytes = (encoded if encoded is not None
+                           else [c.encode("latin-1") for c in self.commands] if echo else [])
         self.echo = echo
         self.replies: list[Reply] = []
-        self._buf = bytearray()
         self._i = 0  # index of the command whose reply is being read
         self._stage = "echo" if echo else "value"
         self._echo_pos = 0

@@ -75,10 +75,10 @@ def _line(px: int, tm: int, vx: int, iq: str) -> bytes:
     return f"{px};{tm};{vx};{iq};".encode()
 
 
-@pytest.fixture(params=[False, True], ids=["margin-wake", "margin-wake+to-end"])
-def to_end(request, monkeypatch):
-    """Both variants of the virtual clock's paced reading (PACE_TO_END_VIRTUAL)."""
-    monkeypatch.setattr(dmod, "PACE_TO_END_VIRTUAL", request.param)
+@pytest.fixture(params=[False], ids=["margin-wake"])
+def to_end(request):
+    """The virtual clock's paced reading: the margin's wake, then the last bytes as they come (the variant with a
+    second sleep to the expected end, PACE_TO_END_VIRTUAL, was removed with its switch)."""
     return request.param
 
 
