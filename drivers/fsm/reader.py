@@ -19,6 +19,7 @@ from drivers.fsm.daq import DaqBlock, DaqEndOfData, DaqSource
 from drivers.fsm.transforms import AXES, AXIS_UNITS
 
 CHANNELS: tuple[str, ...] = ("V1", "V2", "V3", "V4", "V5", "V6")
+_count, _min, _max = np.count_nonzero, np.minimum.reduce, np.maximum.reduce
 
 
 def over_range_mask(wrench: np.ndarray, ranges: Ranges) -> np.ndarray:
@@ -95,7 +96,24 @@ class WrenchBlock:
         return bool(self.over_range.any() or self.volts_over_range.any())
 
     def times_ns(self) -> np.ndarray:
-        return self.t0_ns + np.round(np.arange(self.n) * (1e9 / self.rate_hz)).astype(np.int64)
+        return self.t0_ns + sample_offsets_ns(self.n, self.rate_hz)
+
+
+_OFFSETS: dict[tuple[int, float], np.ndarray] = {}
+
+
+def sample_offsets_ns(n: int, rate_hz: float) -> np.ndarray:
+    """``round(k·1e9/rate_hz)`` for k = 0..n-1 as int64 (read-only; computed once per (n, rate): a run's
+    blocks come in a handful of sizes)."""
+    key = (n, rate_hz)
+    off = _OFFSETS.get(key)
+    if off is None:
+        if len(_OFFSETS) >= 256:
+            _OFFSETS.clear()
+        off = np.round(np.arange(n) * (1e9 / rate_hz)).astype(np.int64)
+        off.flags.writeable = False
+        _OFFSETS[key] = off
+    return off
 
 
 def summarise_over_range(block: WrenchBlock, untared: np.ndarray, ranges: Ranges) -> OverRangeSummary:
@@ -186,6 +204,19 @@ class FsmReader:
             self.over_range_blocks += 1
             self.on_over_range(wb, summarise_over_range(wb, raw, self.calibration.ranges))
         return wb
+
+    def in_range(self, volts: np.ndarray) -> bool:
+        """Would :meth:`convert` find every sample of ``volts`` (6, n) within range (wrench at the origin,
+        untared, and the DAQ inputs)? The same tests without building the block: a range check per tick whose
+        conversion comes later, in a larger block."""
+        if volts.shape[0] != 6:
+            raise ValueError(f"DAQ block has {volts.shape[0]} channels; the FSM needs 6")
+        if not volts.size:
+            return True
+        # the inputs within (vmin, vmax) and finite: NaN fails both comparisons, ±inf one of them
+        if not (self._vmin < _min(volts, axis=None) and _max(volts, axis=None) < self._vmax):
+            return False
+        return not _count(np.abs(self._M @ volts) > self._limits)
 
     def read_block(self, n: int | None = None, timeout_s: float | None = None,
                    apply_tare: bool = True) -> WrenchBlock:

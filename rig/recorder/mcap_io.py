@@ -275,7 +275,7 @@ class FastMcapWriter:
         """Compress and write the open chunk (and its message indexes), if it holds any message."""
         if self._chunk_n == 0:
             return
-        data = bytes(self._buf)
+        data = self._buf  # not copied: the next chunk gets a new buffer (_reset_chunk)
         crc = zlib.crc32(data)
         compressed = self._comp.compress(data)
         name = self._comp.name.encode()

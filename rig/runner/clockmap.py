@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 TM_WRAP = 2**32
+_add, _max, _min = np.add.reduce, np.maximum.reduce, np.minimum.reduce
 
 
 @dataclass(frozen=True)
@@ -91,6 +92,10 @@ class ClockMap:
         return self._unwrap(tm_us)
 
     def _refit(self) -> None:
+        """The robust fit over the window: a least-squares line, then the pairs within 3 robust sigmas (MAD) of
+        it refitted once. The numbers are those of the plain masked computation (tests/runner/
+        test_host_tick_paths.py); the cheaper path only avoids repeated work: no all-true masks, each masked
+        subset taken once, the residuals of the last fit reused for the RMS, reductions called directly."""
         self._since_fit = 0
         n = self._n
         if n < 2:
@@ -102,9 +107,9 @@ class ClockMap:
         # keep=None: every pair (x, y and r themselves instead of copies through an all-true mask: same numbers)
         keep: np.ndarray | None = None
         n_keep = n
+        xk, yk = x, y
         for _ in range(2):
-            xk, yk = (x, y) if keep is None else (x[keep], y[keep])
-            if n_keep < 2 or np.ptp(xk) == 0:
+            if n_keep < 2 or _max(xk) == _min(xk):  # np.ptp(xk) == 0
                 return
             b, a = _line_fit(xk, yk)
             r = y - (a + b * x)
@@ -113,12 +118,15 @@ class ClockMap:
             lim = 3.0 * max(mad, 1.0)
             new_keep = np.abs(r) <= lim
             n_new = int(np.count_nonzero(new_keep))
-            if n_new < max(2, n // 2) or (n_new == n if keep is None else np.array_equal(new_keep, keep)):
+            if n_new < max(2, n // 2) or (n_new == n if keep is None
+                                          else n_new == n_keep and np.array_equal(new_keep, keep)):
                 break
             keep, n_keep = new_keep, n_new
-        r = y - (a + b * x) if keep is None else y[keep] - (a + b * x[keep])
+            xk, yk = x[keep], y[keep]
+        # the kept pairs' residuals of the last line: elementwise the same numbers as y[keep] - (a + b·x[keep])
+        rk = r if keep is None else r[keep]
         self.fit = ClockFit(offset_ns=h0 + a, ns_per_us=b, tm_ref_us=ref,
-                            residual_ns=float(np.sqrt(np.mean(r**2))), n=n_keep)
+                            residual_ns=float(np.sqrt(_add(rk * rk) / rk.size)), n=n_keep)
 
     def to_host_ns(self, tm_unwrapped_us: float) -> float:
         """Host time (ns) of an unwrapped TM value. Before two pairs exist, raises."""
@@ -131,7 +139,8 @@ class ClockMap:
 def _line_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """Least-squares line y = a + b·x (slope, intercept), closed form about the means — what
     ``np.polyfit(x, y, 1)`` returns, at a fraction of its cost."""
-    mx, my = x.mean(), y.mean()
+    n = x.size
+    mx, my = _add(x) / n, _add(y) / n  # x.mean(), y.mean(): the same pairwise sum and division, without the wrapper
     dx = x - mx
     b = float(np.dot(dx, y - my) / np.dot(dx, dx))
     return b, float(my - b * mx)

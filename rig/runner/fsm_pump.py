@@ -3,7 +3,10 @@
 On the wall clock a thread reads the DAQ (its reads block on the hardware sample clock) and queues the
 converted blocks; the runner's loop drains the queue each tick. On a virtual clock there is no thread: the
 loop polls the simulated source for what the simulation has produced so far (``read_available``), so the
-run stays deterministic. Either way the runner sees the same ``poll()``.
+run stays deterministic; each tick's samples are range-checked at once (``FsmReader.in_range``: the
+interlock's latency stays one tick) and converted in blocks of ``block_s`` (one conversion per block, as the
+thread does, not one per tick); a sample out of range has its block converted (and reported) at once, and
+``poll_all`` converts whatever is left (the end of a run). Either way the runner sees the same ``poll()``.
 """
 
 from __future__ import annotations
@@ -14,7 +17,10 @@ from typing import Any
 
 import dataclasses
 
+import numpy as np
+
 from drivers.fsm import DaqError, FsmReader, Ranges, load_calibration
+from drivers.fsm.daq import DaqBlock
 
 
 class FsmPump:
@@ -38,6 +44,9 @@ class FsmPump:
         self.rate_hz = float(rate)
         self.block = max(1, int(round(rate * block_s)))
         self.virtual = virtual and hasattr(source, "read_available")
+        self._raw: list = []  # virtual clock: blocks read and range-checked, not yet converted
+        self._raw_n = 0
+        self._read_all = False
         self._q: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -86,7 +95,16 @@ class FsmPump:
         if self.virtual:
             blk = self.source.read_available()
             if blk is not None and blk.n:
-                out.append(self.reader.convert(blk))
+                if not self.reader.in_range(blk.volts):  # converted (and reported) now, on its own as before
+                    out += self.take_pending()
+                    out.append(self.reader.convert(blk))
+                else:
+                    self._raw.append(blk)
+                    self._raw_n += blk.n
+                    if self._raw_n >= self.block:
+                        out += self.take_pending()
+            if self._read_all:
+                out += self.take_pending()
         else:
             while True:
                 try:
@@ -96,6 +114,31 @@ class FsmPump:
         for b in out:
             self.samples += b.n
         return out
+
+    def poll_all(self) -> list:
+        """``poll``, and on a virtual clock every sample read converted now (not only whole blocks): the end of
+        a run."""
+        self._read_all = True
+        try:
+            return self.poll()
+        finally:
+            self._read_all = False
+
+    def take_pending(self) -> list:
+        """The samples read but not yet converted (virtual clock), converted now: one block where they follow
+        each other on a whole-nanosecond sample period (the same sample times), else one per block read.
+        After a DAQ error the runner takes these so that no sample already read is lost."""
+        raw, self._raw, self._raw_n = self._raw, [], 0
+        if not raw:
+            return []
+        period_ns = 1e9 / raw[0].rate_hz
+        if len(raw) > 1 and period_ns.is_integer() and all(
+                b.rate_hz == raw[0].rate_hz and b.first_index == a.end_index
+                and b.t0_ns == a.t0_ns + a.n * int(period_ns) for a, b in zip(raw, raw[1:])):
+            a = raw[0]
+            raw = [DaqBlock(t0_ns=a.t0_ns, rate_hz=a.rate_hz, volts=np.concatenate([b.volts for b in raw], axis=1),
+                            first_index=a.first_index)]
+        return [self.reader.convert(b) for b in raw]
 
     def stop(self) -> None:
         self._stop.set()

@@ -12,7 +12,7 @@ from drivers.elmo import codes
 from rig.config import SafetyConfig
 
 
-@dataclass
+@dataclass(slots=True)
 class DriveReading:
     name: str
     px_counts: int

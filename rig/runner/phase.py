@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from drivers.units import counts_to_deg, deg_to_counts
 
@@ -27,8 +28,9 @@ def wrap_deg(x: float) -> float:
     return 180.0 if y == -180.0 else y
 
 
-@dataclass(frozen=True)
-class AxisSample:
+class AxisSample(NamedTuple):
+    """One axis's position sample on the host time base (immutable; a named tuple: made twice a tick)."""
+
     t_ns: float  # host time of the sample (from the TM map)
     px_counts: int
     vx_counts_s: float

@@ -495,6 +495,10 @@ class Runner:
         state_rows = [self._rows(f"/drive{i + 1}/state", DRIVE_STATE_FIELDS) for i in range(2)]
         phase_rows = self._rows("/phase", PHASE_FIELDS)
         raw_rows = self._rows("/phase/raw", RAW_PHASE_FIELDS)
+        record_every_ns = RECORD_EVERY_S * 1e9
+        v_nom: list[float] = []
+        v_nom_f: float | None = None  # the f_cmd v_nom was computed for
+        cpr0, lock_strategy = self.cpr[0], camp.phase_strategy == "lock"
         for step in self.steps:
             change = operator_change(prev_step, step)
             if change:
@@ -534,7 +538,9 @@ class Runner:
                     self._record_step(rec, step, "settled")
                 elif state == "dwell" and now - t_dwell0 >= step.dwell_s * 1e9 and not self._pause:
                     break
-                v_nom = [hz_to_counts_per_s(f_cmd, c) * d for c, d in zip(self.cpr, self.dirs)]
+                if f_cmd != v_nom_f:  # the nominal jog speeds change only with the commanded frequency
+                    v_nom = [hz_to_counts_per_s(f_cmd, c) * d for c, d in zip(self.cpr, self.dirs)]
+                    v_nom_f = f_cmd
                 extra = traj.feedforward_counts_s(now)
                 rep = 0.0 if self.repetitive is None else self.repetitive.trim_counts_s(now, v_nom[1])
                 extra += rep
@@ -546,12 +552,14 @@ class Runner:
                 results = transact_concurrently([(self.d1, lines[0]), (self.d2, lines[1])], quiet_s=QUIET_S)
                 readings: list[DriveReading] = []
                 samples: list[AxisSample] = []
-                if self._line_noise(rec, results, now):
-                    self._settle_jv(results, jv, sent_jv)
-                    self._confirm_repetitive(jv, sent_jv)
-                    clock.sleep_until_ns(now + tick_ns)
-                    continue
-                self._raise_for(results)
+                r0, r1 = results
+                if isinstance(r0, ElmoException) or isinstance(r1, ElmoException):  # (almost never)
+                    if self._line_noise(rec, results, now):
+                        self._settle_jv(results, jv, sent_jv)
+                        self._confirm_repetitive(jv, sent_jv)
+                        clock.sleep_until_ns(now + tick_ns)
+                        continue
+                    self._raise_for(results)
                 self._settle_jv(results, jv, sent_jv)
                 self._confirm_repetitive(jv, sent_jv)
                 garbled = False
@@ -564,18 +572,20 @@ class Runner:
                     # "BG;" if any) reached it; the PX query came three bytes earlier and reports the drive's
                     # latest loop sample before that
                     t_tm = r.t_write_ns + (6 + lead[i]) * byte_ns
-                    if not cmap.plausible(tm, int(t_tm)):
+                    t_tm_ns = int(t_tm)
+                    if not cmap.plausible(tm, t_tm_ns):
                         garbled = True  # a TM garbled on the line: it would fake a counter wrap
                         break
-                    tm_unwrapped = cmap.add(tm, int(t_tm))
+                    tm_unwrapped = cmap.add(tm, t_tm_ns)
                     px, vx, iq = int(v["PX"]), float(v["VX"]), float(v["IQ"])
                     tm_px_query = tm_unwrapped - 3 * byte_ns * 1e-3
                     sph = sampling[i]
                     sph.add(tm_px_query, px, vx)
                     tm_sample = sph.sample_tm(tm_px_query)
-                    if cmap.fit is not None:
-                        t_host = cmap.to_host_ns(tm_unwrapped)
-                        t_px = cmap.to_host_ns(tm_sample)
+                    fit = cmap.fit
+                    if fit is not None:  # cmap.to_host_ns of both, inline
+                        t_host = fit.offset_ns + fit.ns_per_us * (tm_unwrapped - fit.tm_ref_us)
+                        t_px = fit.offset_ns + fit.ns_per_us * (tm_sample - fit.tm_ref_us)
                     else:
                         t_host = t_tm
                         t_px = t_tm - (tm_unwrapped - tm_sample) * 1e3
@@ -590,7 +600,7 @@ class Runner:
                                           int(t_iq)))
                 if not garbled:
                     garbled = not self._px_consistent(samples)
-                raw = None if garbled else measured_phase_deg(samples[0], samples[1], self.cpr[0])
+                raw = None if garbled else measured_phase_deg(samples[0], samples[1], cpr0)
                 if raw is None:
                     # values out of line are garbled digits — or a drive that just faulted (a jam: PX stops
                     # while the speed command runs on): read MF and MO on their own before calling it noise
@@ -603,8 +613,9 @@ class Runner:
                         continue
                     raise RunAbort(f"serial error: {MAX_NOISY_TICKS} ticks in a row with garbled telemetry")
                 self._noise_run = 0
-                moving = not traj.done(now - PHASE_SETTLE_NS)
-                phase = self.estimator.update(samples[0].t_ns, raw, u_cmd_deg_s, adapt_drift=not moving)
+                settled = traj.done(now - PHASE_SETTLE_NS)  # the planned move ended PHASE_SETTLE_NS ago
+                moving = not settled
+                phase = self.estimator.update(samples[0].t_ns, raw, u_cmd_deg_s, adapt_drift=settled)
                 # the phase can follow the planned path only through the drive's response lag
                 a_lag = 1.0 - math.exp(-dt / self.response_lag_s) if dt > 0 else 0.0
                 ref_path = traj.reference(now)
@@ -614,22 +625,22 @@ class Runner:
                 if self.repetitive is not None:  # learns at constant speed, off planned phase moves
                     self.repetitive.observe(samples[0].t_ns, samples[0].px_counts, wrap_deg(raw - ref),
                                             f_cmd if state != "ramp" else 0.0, learn=state != "ramp" and not moving)
-                if camp.phase_strategy == "lock":
-                    trim = self.lock.trim_counts_s(err, now, v_nom[1], integrate=traj.done(now))
+                if lock_strategy:
+                    trim = self.lock.trim_counts_s(err, now, v_nom[1], integrate=settled or traj.done(now))
                 # the repetitive trim cancels a disturbance the estimator does not model: not part of its input
-                u_cmd_deg_s = counts_to_deg(abs(jv[0]) - abs(jv[1]) + rep, self.cpr[0])
+                u_cmd_deg_s = counts_to_deg(abs(jv[0]) - abs(jv[1]) + rep, cpr0)
                 phase_rows.append((now, ref, phase, err, trim + extra))
                 raw_rows.append((now, raw))
-                checked = state == "dwell" and traj.done(now - PHASE_SETTLE_NS)
+                checked = settled and state == "dwell"
                 if checked:
                     err_n += 1
                     err_max = max(err_max, abs(err))
                     err_sq += err * err
                 self._confirm_status(readings)
-                self._check_interlocks(now, readings, err, checked and camp.phase_strategy == "lock")
+                self._check_interlocks(now, readings, err, checked and lock_strategy)
                 self._poll_fsm(rec)
                 self.n_ticks += 1
-                if now - self._last_record_ns >= RECORD_EVERY_S * 1e9:
+                if now - self._last_record_ns >= record_every_ns:
                     self._record_clock_maps(rec, now)
                     self._flush_buffers(rec)
                     self._last_record_ns = now
@@ -983,12 +994,16 @@ class Runner:
     def _poll_fsm(self, rec, final: bool = False) -> None:
         """The force sensor's new blocks: range-checked now (every tick), recorded in batches of RECORD_EVERY_S
         like the telemetry (one write of a tick's ~40 samples cost as much as a write of a thousand); ``final``:
-        everything pending written now."""
+        everything read and pending converted and written now."""
         if self.fsm is None:
             return
+        # a batch due: every sample read so far converted now (the pump converts blocks of fsm.block_s), so what
+        # is recorded when, and so the most a crash can lose, stays as it was
+        due = final or self.clock.now_ns() - self._fsm_written_ns >= RECORD_EVERY_S * 1e9
         try:
-            blocks = self.fsm.poll()
+            blocks = self.fsm.poll_all() if due else self.fsm.poll()
         except DaqError as exc:  # an overrun (NI -200279) or a dead DAQ: force data lost -> end the run
+            self._fsm_pending.extend(self.fsm.take_pending())  # what was read before it: recorded
             if final:
                 self._write_fsm_pending(rec)
             raise RunAbort(f"force sensor failed: {type(exc).__name__}: {exc}") from None
@@ -996,8 +1011,7 @@ class Runner:
             self._fsm_pending.extend(blocks)
         if self.fsm.over_range and not self.fsm_over_range:
             self.fsm_over_range = self.fsm.over_range
-        if self._fsm_pending and (final or self.fsm_over_range
-                                  or self.clock.now_ns() - self._fsm_written_ns >= RECORD_EVERY_S * 1e9):
+        if self._fsm_pending and (due or self.fsm_over_range):
             self._write_fsm_pending(rec)
 
     def _write_fsm_pending(self, rec) -> None:

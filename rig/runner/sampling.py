@@ -144,20 +144,55 @@ class PieceCache:
 
 def piece_rss(tm_us: np.ndarray, px: np.ndarray, grid_us: np.ndarray, period_us: float, chunk: int) -> np.ndarray:
     """The residual sum of squares of each piece (columns) for each candidate phase (rows): :func:`chunk_rss`
-    before the sum over the pieces. Shape ``(len(grid_us), len(tm_us) // chunk)``, C order."""
-    s = tm_us[None, :] - np.mod(tm_us[None, :] - grid_us[:, None], period_us)  # (G, n) sample instants
-    s = s.reshape(len(grid_us), -1, chunk)
-    s = s - s.mean(axis=2, keepdims=True)
+    before the sum over the pieces. Shape ``(len(grid_us), len(tm_us) // chunk)``, C order.
+
+    The (G, n) intermediates are computed in place (two buffers): the same operations on the same values as the
+    plain expressions, element by element, without a fresh array per step."""
+    g = len(grid_us)
+    s = np.subtract(tm_us[None, :], grid_us[:, None])
+    if (float(period_us).is_integer() and period_us > 0 and len(tm_us) and len(grid_us)
+            and float(np.min(tm_us)) >= float(np.max(grid_us)) and float(np.max(tm_us)) < _EXACT_BELOW):
+        mod_whole(s, float(period_us), out=s)  # np.mod's numbers at a third of its cost
+    else:
+        np.mod(s, period_us, out=s)
+    np.subtract(tm_us[None, :], s, out=s)  # (G, n) sample instants: tm − ((tm − φ) mod P)
+    s = s.reshape(g, -1, chunk)
+    np.subtract(s, s.mean(axis=2, keepdims=True), out=s)
     y = px.reshape(-1, chunk)[None, :, :]
     yc = y - y.mean(axis=2, keepdims=True)
-    sxx = (s * s).sum(axis=2)
     q = s * s
-    q = q - q.mean(axis=2, keepdims=True)
+    sxx = q.sum(axis=2)  # (s * s).sum(axis=2): the same products, computed once
+    np.subtract(q, q.mean(axis=2, keepdims=True), out=q)
+    w = np.multiply(q, s)  # the scratch buffer of the products below
     with np.errstate(divide="ignore", invalid="ignore"):
-        q = q - ((q * s).sum(axis=2) / sxx)[:, :, None] * s
-        qq = (q * q).sum(axis=2)
-        sxy = (s * yc).sum(axis=2)
-        qy = (q * yc).sum(axis=2)
+        c = w.sum(axis=2) / sxx
+        np.multiply(c[:, :, None], s, out=w)
+        np.subtract(q, w, out=q)  # q less its projection on s
+        qq = np.multiply(q, q, out=w).sum(axis=2)
+        sxy = np.multiply(s, yc, out=w).sum(axis=2)
+        qy = np.multiply(q, yc, out=w).sum(axis=2)
         syy = (yc * yc).sum(axis=2)
         rss = np.where((sxx > 0) & (qq > 0), syy - sxy**2 / sxx - qy**2 / qq, np.inf)
     return rss
+
+
+_EXACT_BELOW = 2.0**52
+
+
+def mod_whole(a: np.ndarray, p: float, out: np.ndarray | None = None) -> np.ndarray:
+    """``np.mod(a, p)`` for ``0 <= a < 2**52`` and ``p`` a positive whole number: the very same numbers (the
+    exact remainder), from a division, a floor and a subtraction instead of ``fmod`` (~3× cheaper here).
+
+    Why exact: k = floor(fl(a/p)) is the true quotient q or q + 1 (rounding is monotone and whole numbers are
+    representable); k·p is exact (a whole number below 2**53); a − k·p is exact by Sterbenz's lemma (k·p within
+    a factor 2 of a; or k = 0); when k = q + 1 the difference is negative and adding p gives the true remainder,
+    a representable number (a itself, or a − q·p, exact as above), hence exactly. ``np.mod`` returns the exact
+    remainder too (``fmod`` is exact and, for a >= 0, needs no sign fix-up; a zero remainder is +0.0 in both)."""
+    k = np.divide(a, p)
+    np.floor(k, out=k)
+    np.multiply(k, p, out=k)
+    out = np.subtract(a, k, out=out)
+    neg = out < 0.0
+    if neg.any():
+        np.add(out, p, out=out, where=neg)
+    return out
