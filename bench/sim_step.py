@@ -6,7 +6,9 @@ time, for: both motors off, both running the report's program at 4 Hz (one far-a
 same with the recorder running, and with one step hook (what DAQ sampling adds); on the CoupledPlant with its
 fused batch runner (both servos + plant in one loop, ``CoupledPlant.batch_runner``: the numba-compiled one where
 numba is installed, else the Python one), on the Python batch runner and without a batch runner; then the batch
-runners' fixed cost per call and cost per step. ``--compile``: the first call's CPU in a fresh process with a cold
+runners' fixed cost per call and cost per step: on the bare CoupledPlant and as the sweep runs it (Coulomb friction in
+the gearboxes, a history reader open: the simulated DAQ's); with ``RIG_SIM_JIT_VERIFY=1`` the numba runner checks
+every skipped re-read (slow; for debugging). ``--compile``: the first call's CPU in a fresh process with a cold
 and with a warm numba cache.
 Target: >= 10x real time (< 25 us/step).
 
@@ -28,13 +30,23 @@ PROGRAM = (b"mo=0;px=0;um=5;ac=10000000;dc=10000000;sf=50;mo=1;gs[2]=2;kp[2]=150
            b"ff[1]=10;ff[2]=1;sp=144000;")
 
 
-def build(running: bool, recorder: bool = False, hook: bool = False, coupled: bool = False) -> SimRuntime:
-    plant = CoupledPlant() if coupled else RigidPlant(n_axes=2)
+def build(running: bool, recorder: bool = False, hook: bool = False, coupled: bool = False,
+          effects: list[str] | None = None, jog_counts_s: int | None = None) -> SimRuntime:
+    if effects:
+        from sim_backends.effects import EffectSet, parse_effect
+
+        plant = CoupledPlant(effects=EffectSet([parse_effect(e) for e in effects]))
+    else:
+        plant = CoupledPlant() if coupled else RigidPlant(n_axes=2)
     rt = SimRuntime(plant, [WhistleConfig(name="drive1"), WhistleConfig(name="drive2")], VirtualClock())
     if running:
         d1, d2 = rt.drives
-        d1.receive(PROGRAM + b"pa=-2000000000;bg;", 0)
-        d2.receive(PROGRAM + b"jv=144000;bg;", 0)
+        if jog_counts_s is None:
+            d1.receive(PROGRAM + b"pa=-2000000000;bg;", 0)
+            d2.receive(PROGRAM + b"jv=144000;bg;", 0)
+        else:  # both jogging at a speed whose current stays below CL[1] (as in the sweep)
+            d1.receive(PROGRAM + b"jv=%d;bg;" % jog_counts_s, 0)
+            d2.receive(PROGRAM + b"jv=%d;bg;" % jog_counts_s, 0)
         if recorder:
             for d in rt.drives:
                 d.receive(b"RC=255;RG=1;RL=16384;RR=2;", 0)
@@ -79,24 +91,36 @@ def main() -> None:
         compile_times()
 
 
+SWEEP_EFFECTS = ["coulomb_friction:torque_nm=0.02"]  # what rig/runner/session.py adds for a realistic sim rig
+SWEEP_JOG_COUNTS_S = 40000
+
+
 def per_call() -> None:
     """Fixed CPU per batch-runner call and per step: ``run(1)`` minus a step of ``run(200)`` (a sweep calls the
-    runner once per runtime event, ~5 steps at a time), for the numba runner and the Python one."""
-    rt = build(True, coupled=True)
-    rt.advance_to(int(0.1e9))
-    run = rt._batch()
-    runners = [("numba", run), ("Python", run.python_runner)] if getattr(run, "jit", False) else [("Python", run)]
-    for label, r in runners:
-        def per(steps: int, calls: int, r=r) -> float:
-            c0 = time.process_time()
-            for _ in range(calls):
-                r(steps, rt.dt_s)
-            return (time.process_time() - c0) / calls
+    runner once per runtime event, ~5 steps at a time), for the numba runner and the Python one; on the bare
+    CoupledPlant (the report program: above CL[1], the peak-current budget counting), then as in the sweep (both
+    jogging below CL[1], Coulomb friction, a history reader open and read every 100 calls)."""
+    for case in ("bare", "sweep-like"):
+        sweep = case == "sweep-like"
+        rt = build(True, coupled=True, effects=SWEEP_EFFECTS if sweep else None,
+                   jog_counts_s=SWEEP_JOG_COUNTS_S if sweep else None)
+        reader = rt.plant.open_history() if sweep else None
+        rt.advance_to(int(0.1e9))
+        run = rt._batch()
+        runners = [("numba", run), ("Python", run.python_runner)] if getattr(run, "jit", False) else [("Python", run)]
+        for label, r in runners:
+            def per(steps: int, calls: int, r=r) -> float:
+                c0 = time.process_time()
+                for j in range(calls):
+                    r(steps, rt.dt_s)
+                    if reader is not None and j % 100 == 99:
+                        reader.take()
+                return (time.process_time() - c0) / calls
 
-        one, many = per(1, 20000), per(200, 300)
-        step = (many - one) / 199
-        print(f"{label + ' batch runner:':22s} {step * 1e6:6.2f} us CPU per step, {(one - step) * 1e6:6.2f} us fixed "
-              f"per call; 5 steps per call: {(one + 4 * step) * 1e6:6.2f} us")
+            one, many = per(1, 20000), per(200, 300)
+            step = (many - one) / 199
+            print(f"{label + ' runner, ' + case + ':':28s} {step * 1e6:6.2f} us CPU per step, "
+                  f"{(one - step) * 1e6:6.2f} us fixed per call; 5 steps per call: {(one + 4 * step) * 1e6:6.2f} us")
 
 
 _FIRST_CALL = """

@@ -8,7 +8,7 @@ import math
 import numba
 import numpy as np
 
-SOURCE_DIGEST = "e183a7425d8caefbaa04f518dcf231b12374c31f046b47ab8bc835ce9119e630"
+SOURCE_DIGEST = "004ee2f235a633cd3c65c83ca0c37929e02a385c1db930848da8d06f72add9e3"
 SERVO_BLOCK = (('i_lim', 'F', True),
  ('i_cmd', 'F', True),
  ('current', 'F', True),
@@ -197,40 +197,44 @@ SLOTS = {'ilim0': 0,
  'sfw1': 129,
  'sfrst0': 130,
  'sfrst1': 131,
- 'phi0': 132,
- 'inv_h': 133,
- 'kti': 134,
- 'kt': 135,
- 'dtp': 136,
- 'dd': 137,
- 'poff': 138,
- 'n': 139,
- 'fc0': 140,
- 'ws0': 141,
- 'vc0': 142,
- 'fc1': 143,
- 'ws1': 144,
- 'vc1': 145,
- 'fc2': 146,
- 'ws2': 147,
- 'vc2': 148,
- 'fc3': 149,
- 'ws3': 150,
- 'vc3': 151,
- 'fxk0': 152,
- 'ax1_0': 153,
- 'ax2_0': 154,
- 'fxk1': 155,
- 'ax1_1': 156,
- 'ax2_1': 157,
- 'fxk2': 158,
- 'ax1_2': 159,
- 'ax2_2': 160,
- 'fxk3': 161,
- 'ax1_3': 162,
- 'ax2_3': 163}
+ 'cold0': 132,
+ 'cold1': 133,
+ 'sfchg0': 134,
+ 'sfchg1': 135,
+ 'phi0': 136,
+ 'inv_h': 137,
+ 'kti': 138,
+ 'kt': 139,
+ 'dtp': 140,
+ 'dd': 141,
+ 'poff': 142,
+ 'n': 143,
+ 'fc0': 144,
+ 'ws0': 145,
+ 'vc0': 146,
+ 'fc1': 147,
+ 'ws1': 148,
+ 'vc1': 149,
+ 'fc2': 150,
+ 'ws2': 151,
+ 'vc2': 152,
+ 'fc3': 153,
+ 'ws3': 154,
+ 'vc3': 155,
+ 'fxk0': 156,
+ 'ax1_0': 157,
+ 'ax2_0': 158,
+ 'fxk1': 159,
+ 'ax1_1': 160,
+ 'ax2_1': 161,
+ 'fxk2': 162,
+ 'ax1_2': 163,
+ 'ax2_2': 164,
+ 'fxk3': 165,
+ 'ax1_3': 166,
+ 'ax2_3': 167}
 """Slot of every name the runner marshals (servo state ``loc0``/``loc1``, plant, effect slots)."""
-N_SLOTS = 164
+N_SLOTS = 168
 NFX_MAX = 4
 FX_KIND = {'coulomb': 1, 'viscous': 2}
 
@@ -369,44 +373,62 @@ def kernel(n_req, R, VB, SB, rows, H, hw):
     p2 = R[117]
     w1 = R[118]
     w2 = R[119]
-    phi0 = R[132]
-    inv_h = R[133]
-    kti = R[134]
-    kt = R[135]
-    dtp = R[136]
-    dd = R[137]
-    poff = R[138]
-    n = I[139]
-    fc0 = R[140]
-    ws0 = R[141]
-    vc0 = R[142]
-    fc1 = R[143]
-    ws1 = R[144]
-    vc1 = R[145]
-    fc2 = R[146]
-    ws2 = R[147]
-    vc2 = R[148]
-    fc3 = R[149]
-    ws3 = R[150]
-    vc3 = R[151]
-    fxk0 = I[152]
-    ax1_0 = I[153] != 0
-    ax2_0 = I[154] != 0
-    fxk1 = I[155]
-    ax1_1 = I[156] != 0
-    ax2_1 = I[157] != 0
-    fxk2 = I[158]
-    ax1_2 = I[159] != 0
-    ax2_2 = I[160] != 0
-    fxk3 = I[161]
-    ax1_3 = I[162] != 0
-    ax2_3 = I[163] != 0
+    phi0 = R[136]
+    inv_h = R[137]
+    kti = R[138]
+    kt = R[139]
+    dtp = R[140]
+    dd = R[141]
+    poff = R[142]
+    n = I[143]
+    fc0 = R[144]
+    ws0 = R[145]
+    vc0 = R[146]
+    fc1 = R[147]
+    ws1 = R[148]
+    vc1 = R[149]
+    fc2 = R[150]
+    ws2 = R[151]
+    vc2 = R[152]
+    fc3 = R[153]
+    ws3 = R[154]
+    vc3 = R[155]
+    fxk0 = I[156]
+    ax1_0 = I[157] != 0
+    ax2_0 = I[158] != 0
+    fxk1 = I[159]
+    ax1_1 = I[160] != 0
+    ax2_1 = I[161] != 0
+    fxk2 = I[162]
+    ax1_2 = I[163] != 0
+    ax2_2 = I[164] != 0
+    fxk3 = I[165]
+    ax1_3 = I[166] != 0
+    ax2_3 = I[167] != 0
     ner30 = -er30
     ner20 = -er20
     ncl10 = -cl10
     ner31 = -er31
     ner21 = -er21
     ncl11 = -cl11
+    c_ilim0 = I[0]
+    c_pu0 = I[12]
+    c_mode0 = I[22]
+    c_trap0 = I[26]
+    c_drain0 = I[23]
+    c_dec0 = I[18]
+    c_sbl0 = I[27]
+    c_clim0 = I[25]
+    c_vtrap0 = I[13]
+    c_ilim1 = I[55]
+    c_pu1 = I[67]
+    c_mode1 = I[77]
+    c_trap1 = I[81]
+    c_drain1 = I[78]
+    c_dec1 = I[73]
+    c_sbl1 = I[82]
+    c_clim1 = I[80]
+    c_vtrap1 = I[68]
     if vn0 > VB.shape[1] or vn1 > VB.shape[1] or sfn0 > SB.shape[1] or sfn1 > SB.shape[1]:
         raise ValueError("fused kernel: ring buffer arrays smaller than vx_n / sf_n")
     if keep and hw + n_req > H.shape[0]:
@@ -414,6 +436,8 @@ def kernel(n_req, R, VB, SB, rows, H, hw):
     vbuf0 = VB[0]
     vbuf1 = VB[1]
     sfbuf0 = SB[0]
+    sfbits0 = SB[0].view(np.int64)
+    sfbits1 = SB[1].view(np.int64)
     sfbuf1 = SB[1]
     vxw0 = 0
     vxw1 = 0
@@ -421,6 +445,8 @@ def kernel(n_req, R, VB, SB, rows, H, hw):
     sfw1 = 0
     sfrst0 = False
     sfrst1 = False
+    sfchg0 = False
+    sfchg1 = False
     fault_sv = -1
     fault_code = 0
     flt = 0
@@ -512,8 +538,11 @@ def kernel(n_req, R, VB, SB, rows, H, hw):
                     if sfn0 > 1:
                         j = sfi0
                         ssum = sfsum0 + v - sfbuf0[j]
+                        sfold = sfbits0[j]
                         sfbuf0[j] = v
                         sfw0 += 1
+                        if sfbits0[j] != sfold:
+                            sfchg0 = True
                         j += 1
                         sfi0 = 0 if j == sfn0 else j
                         sfsum0 = ssum
@@ -669,8 +698,11 @@ def kernel(n_req, R, VB, SB, rows, H, hw):
                     if sfn1 > 1:
                         j = sfi1
                         ssum = sfsum1 + v - sfbuf1[j]
+                        sfold = sfbits1[j]
                         sfbuf1[j] = v
                         sfw1 += 1
+                        if sfbits1[j] != sfold:
+                            sfchg1 = True
                         j += 1
                         sfi1 = 0 if j == sfn1 else j
                         sfsum1 = ssum
@@ -990,4 +1022,10 @@ def kernel(n_req, R, VB, SB, rows, H, hw):
     I[129] = sfw1
     I[130] = 1 if sfrst0 else 0
     I[131] = 1 if sfrst1 else 0
+    I[134] = 1 if sfchg0 else 0
+    I[135] = 1 if sfchg1 else 0
+    cold0 = I[0] != c_ilim0 or I[12] != c_pu0 or I[22] != c_mode0 or I[26] != c_trap0 or I[23] != c_drain0 or I[18] != c_dec0 or I[27] != c_sbl0 or I[25] != c_clim0 or I[13] != c_vtrap0
+    I[132] = 1 if cold0 else 0
+    cold1 = I[55] != c_ilim1 or I[67] != c_pu1 or I[77] != c_mode1 or I[81] != c_trap1 or I[78] != c_drain1 or I[73] != c_dec1 or I[82] != c_sbl1 or I[80] != c_clim1 or I[68] != c_vtrap1
+    I[133] = 1 if cold1 else 0
     return done, fault_sv, fault_code, hw

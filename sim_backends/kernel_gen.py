@@ -45,11 +45,15 @@ GUARDED_RO = ("cl1", "pl1", "tc", "tgt", "jv")
 """Floats a batch may copy unchanged into the state (``ilim = cl1``, ``icmd = tc``, ``ptrap = tgt``, ...), and
 those state floats: placed first in a servo's block, so the runner checks they are floats (else it runs the
 Python runner, which keeps an int an int) in one slice."""
+COLD_RW = ("ilim", "pu", "mode", "trap", "drain", "dec", "sbl", "clim", "vtrap")
+"""Read-write state that changes on few steps (the current limit and its budget, the profiler's mode, drain and
+plateau speed; on ~5 % of the sweep's calls, counted): the kernel reports per servo (``cold0``/``cold1``) whether any of these
+slots' bits changed, and the runner stores them back into the attributes only then (the others always)."""
 # plant slots after the two servo blocks: inputs packed per call, outputs unpacked per call, then constants
 PLANT_IN = (("keep", "B"), ("eo1", "F"), ("eo2", "F"), ("l1", "F"), ("l2", "F"), ("hdt", "F"))
 PLANT_OUT = (("p1", "F"), ("p2", "F"), ("w1", "F"), ("w2", "F"), ("a1", "F"), ("a2", "F"), ("i1", "F"),
              ("i2", "F"), ("out0", "F"), ("out1", "F"), ("vxw0", "I"), ("vxw1", "I"), ("sfw0", "I"), ("sfw1", "I"),
-             ("sfrst0", "B"), ("sfrst1", "B"))
+             ("sfrst0", "B"), ("sfrst1", "B"), ("cold0", "B"), ("cold1", "B"), ("sfchg0", "B"), ("sfchg1", "B"))
 PLANT_CONST = (("phi0", "F"), ("inv_h", "F"), ("kti", "F"), ("kt", "F"), ("dtp", "F"), ("dd", "F"), ("poff", "F"),
                ("n", "I"))
 FX_PARAMS = ("fc", "ws", "vc")  # per effect slot, read per call (floats, contiguous)
@@ -108,8 +112,10 @@ def _rewrite(src: str, old: str, new: str, what: str) -> str:
 REWRITES = (
     # (old, new, why): servo template (``@`` = the servo's index)
     ("vbuf@[vi@] = px\n", "vbuf@[vi@] = px\nvxw@ += 1\n", "count the VX ring's writes (Python writes them back)"),
-    ("                sfbuf@[j] = v\n", "                sfbuf@[j] = v\n                sfw@ += 1\n",
-     "count the SF ring's writes"),
+    ("                sfbuf@[j] = v\n",
+     "                sfold = sfbits@[j]\n                sfbuf@[j] = v\n                sfw@ += 1\n"
+     "                if sfbits@[j] != sfold:\n                    sfchg@ = True\n",
+     "count the SF ring's writes, and note whether one changed an entry's bits (else Python skips the copy)"),
     ("                    sfbuf@ = [0.0] * sfn@\n",
      "                    sfbuf@[:sfn@] = 0.0\n                    sfrst@ = True\n",
      "SF drain reset: zero the ring in place (Python gives the servo a new zeroed list)"),
@@ -161,7 +167,8 @@ def source_digest() -> str:
 
     parts = [STEP_TEMPLATE, HEUN_SOURCE, repr(STATE_RW), repr(STATE_RO), repr(sorted(FX_STEP.items())),
              repr(REWRITES), repr(layout()), repr(servo_layout()),
-             repr((INT_LOCALS, BOOL_LOCALS, LIST_LOCALS, NFX_MAX, FX_KIND, STRUCT_CODE, GUARDED_RW, GUARDED_RO)), _TEMPLATE]
+             repr((INT_LOCALS, BOOL_LOCALS, LIST_LOCALS, NFX_MAX, FX_KIND, STRUCT_CODE, GUARDED_RW, GUARDED_RO, COLD_RW)),
+             _TEMPLATE]
     return hashlib.sha256("\x00".join(parts).encode()).hexdigest()
 
 
@@ -208,6 +215,8 @@ def kernel(n_req, R, VB, SB, rows, H, hw):
     vbuf0 = VB[0]
     vbuf1 = VB[1]
     sfbuf0 = SB[0]
+    sfbits0 = SB[0].view(np.int64)
+    sfbits1 = SB[1].view(np.int64)
     sfbuf1 = SB[1]
     vxw0 = 0
     vxw1 = 0
@@ -215,6 +224,8 @@ def kernel(n_req, R, VB, SB, rows, H, hw):
     sfw1 = 0
     sfrst0 = False
     sfrst1 = False
+    sfchg0 = False
+    sfchg1 = False
     fault_sv = -1
     fault_code = 0
     flt = 0
@@ -284,7 +295,15 @@ def render() -> str:
     for i in (0, 1):  # the derived locals of load_source (negated limits)
         load += [ln for ln in load_source(i).split("\n") if f"sv{i}." not in ln]
     rw = {f"{loc}{i}" for loc, _, _, w in block if w for i in (0, 1)}
-    store = [_store_line(n, s_, k) for n, (s_, k) in slots.items() if n in rw or n in out_names]
+    cold = {i: [f"{loc}{i}" for loc in COLD_RW] for i in (0, 1)}
+    assert all(n in rw for i in (0, 1) for n in cold[i]), "COLD_RW names read-write servo state"
+    # the cold slots' bits as loaded (int64), compared after the store
+    load += [f"c_{n} = I[{slots[n][0]}]" for i in (0, 1) for n in cold[i]]
+    flags = {"cold0", "cold1"}
+    store = [_store_line(n, s_, k) for n, (s_, k) in slots.items() if (n in rw or n in out_names) and n not in flags]
+    for i in (0, 1):
+        store.append(f"cold{i} = " + " or ".join(f"I[{slots[n][0]}] != c_{n}" for n in cold[i]))
+        store.append(_store_line(f"cold{i}", *slots[f"cold{i}"]))
     fmt = dict(
         digest=source_digest(), servo_block=pprint.pformat(tuple((a, k, w) for _, a, k, w in block), width=110),
         slots=pprint.pformat({n: s_ for n, (s_, _) in slots.items()}, width=110, sort_dicts=False),

@@ -416,6 +416,7 @@ class WhistleDrive:
         )
 
     def _set(self, name: str, index: int | None, v) -> str | None:
+        self.servo.touch()  # an assignment may change servo state (the jit runner's contract: Servo's doc)
         hook = _SETTERS.get(name)
         if hook is not None:
             return hook(self, index, v)
@@ -611,6 +612,7 @@ class WhistleDrive:
     # ------------------------------------------------------------------ actions
     def _command(self, name: str) -> None:
         sv = self.servo
+        sv.touch()
         if name == "BG":
             if not sv.motor_on:
                 raise CommandError(codes.EC_MOTOR_MUST_BE_ON, "BG needs MO=1")
@@ -647,6 +649,7 @@ class WhistleDrive:
             self.servo.fault(int(mf_bits))
             self.values[("MO", None)] = 0
             self.servo.bt_k = NEVER
+            self.servo.touch()
 
     def tm_us(self, t_ns: int | None = None) -> int:
         """The drive's TM (us, 32-bit, wraps) at true time ``t_ns`` (default: the runtime's time)."""

@@ -29,10 +29,21 @@ STOP = 3
 
 
 class Servo:
-    """Loop state of one drive. The interpreter sets modes, gains and limits; the runtime calls ``step``."""
+    """Loop state of one drive. The interpreter sets modes, gains and limits; the runtime calls ``step``.
+
+    ``gen`` counts changes of the state by anything but the loop itself: every method below except ``step``
+    bumps it (:meth:`touch`), and so does the interpreter for every command it executes that is not a pure
+    query. The numba batch runner (:mod:`sim_backends.jit_runner`) keeps both servos' state in its own array
+    between calls and re-reads the attributes only when ``gen`` or ``k`` moved since its last call. **Code that
+    assigns a servo attribute directly (a test poking ``tc``, ``vx_buf``, a limit, ...) must call**
+    :meth:`touch` **afterwards**, or the runner goes on with the old value (``RIG_SIM_JIT_VERIFY=1`` checks
+    this on every call and raises :class:`sim_backends.jit_runner.StaleServoState`). ``rec_on`` is exempt (the
+    runner checks it on every call).
+    """
 
     def __init__(self, counts_per_rev: int, loop_rate_hz: float, skew_ppm: float, vx_window: int,
                  current_tau_s: float = 0.0) -> None:
+        self.gen = 0
         self.cpr_rad = counts_per_rev / (2.0 * math.pi)
         self.loop_rate_hz = float(loop_rate_hz)
         self.skew = float(skew_ppm) * 1e-6
@@ -97,9 +108,14 @@ class Servo:
         self.a_ref = 0.0
         self.p_ref = 0.0
 
+    def touch(self) -> None:
+        """Note that the state changed outside :meth:`step` (see the class doc): bumps ``gen``."""
+        self.gen += 1
+
     # ------------------------------------------------------------------ configuration
     def set_true_period(self, period_true_s: float) -> None:
         """The runtime's step in true time; the drive's step is that times (1 + skew)."""
+        self.gen += 1
         self.dt = period_true_s * (1.0 + self.skew)
         self.inv_dt = 1.0 / self.dt
         self.lag_a = 0.0 if self.current_tau_s <= 0 else 1.0 - math.exp(-period_true_s / self.current_tau_s)
@@ -108,11 +124,13 @@ class Servo:
 
     def init_position(self, angle_rad: float) -> None:
         """Read the encoder once without stepping (at start-up), so VX starts at 0."""
+        self.gen += 1
         self.px = _floor(angle_rad * self.cpr_rad) + self.pos_offset
         self.vx_buf = [self.px] * self.vx_n
         self.p_ref = self.p_trap = self.target = float(self.px)
 
     def set_gains(self, kvp: float, wi: float, kpp: float, ff1: float, ff2: float) -> None:
+        self.gen += 1
         self.kvp = kvp
         self.kvi = kvp * wi
         self.kpp = kpp
@@ -120,12 +138,14 @@ class Servo:
         self.ff2 = ff2
 
     def set_current_limits(self, cl1: float, pl1: float, pl2: float) -> None:
+        self.gen += 1
         self.cl1 = cl1
         self.pl1 = max(pl1, cl1)
         self.pl2 = pl2
         self.i_lim = self.cl1 if self.peak_used >= self.pl2 and self.peak_used > 0 else self.pl1
 
     def set_smoothing(self, sf_ms: int) -> None:
+        self.gen += 1
         n = max(1, int(round(sf_ms * 1e-3 * self.loop_rate_hz)))
         self.sf_n = n
         self.sf_buf = [self.v_trap] * n
@@ -139,21 +159,25 @@ class Servo:
         return self.motor_on and self.mode != IDLE
 
     def enable(self) -> None:
+        self.gen += 1
         self.motor_on = True
         self.mf = 0
         self.stopped_by_limit = False
         self._reset_loop()
 
     def disable(self) -> None:
+        self.gen += 1
         self.motor_on = False
         self._reset_loop()
         self.tc = 0.0
 
     def fault(self, mf_bits: int) -> None:
+        self.gen += 1
         self.mf |= int(mf_bits)
         self.disable()
 
     def _reset_loop(self) -> None:
+        self.gen += 1
         self.mode = IDLE
         self.trap_done = False
         self.p_ref = self.p_trap = self.target = float(self.px)
@@ -168,6 +192,7 @@ class Servo:
         self.current_limited = False
 
     def start_ptp(self, target: int, spd: float, acc: float, dec: float) -> None:
+        self.gen += 1
         self.target = float(target)
         self.spd = float(spd)
         self.acc = float(acc)
@@ -177,6 +202,7 @@ class Servo:
         self.stopped_by_limit = False
 
     def start_jog(self, jv: float, acc: float, dec: float) -> None:
+        self.gen += 1
         self.jv = float(jv)
         self.acc = float(acc)
         self.dec = float(dec)
@@ -185,6 +211,7 @@ class Servo:
         self.stopped_by_limit = False
 
     def stop(self, sd: float) -> None:
+        self.gen += 1
         if self.mode == IDLE:
             return
         if not self.trap_done:
@@ -193,6 +220,7 @@ class Servo:
 
     def set_position(self, new_px: int) -> None:
         """PX=...: shift the position scale (and every reference with it) so nothing moves."""
+        self.gen += 1
         delta = int(new_px) - self.px
         self.pos_offset += delta
         self.px += delta

@@ -269,6 +269,7 @@ def test_an_int_where_the_state_holds_floats_keeps_its_type():
         send(rt, 1, PROGRAM + b"jv=50000;bg;")
         rt.advance_to(int(0.05e9))
         rt.drives[0].servo.tc = 0  # an int
+        rt.drives[0].servo.touch()  # a direct write: the jit runner's contract (Servo's doc)
         rt.advance_to(int(0.06e9))
         res.append(snapshot(rt, reader))
     assert_same(res[0], res[1], "int tc")
@@ -309,3 +310,110 @@ def test_history_rows_from_both_writers_stay_in_step_order():
         assert rows.shape == (rt.plant.k - first, 8) and rows.flags.c_contiguous and rows.flags.writeable
         out.append((first, rows.tobytes()))
     assert out[0] == out[1]
+
+
+# ---------------------------------------------------------------------------------------------- the skip
+# Between two calls the runner re-reads the servos' attributes only when Servo.gen or Servo.k moved (the contract
+# in Servo's doc); RIG_SIM_JIT_VERIFY=1 checks every skipped re-read.
+
+
+@pytest.mark.parametrize("seed", [13])
+def test_jit_runner_with_the_skip_verified_on_every_call(seed, monkeypatch):
+    """The whole scenario again with RIG_SIM_JIT_VERIFY=1: every call that skipped re-reading the servos finds
+    their attributes exactly as the runner holds them (else StaleServoState), and the results are the general
+    path's."""
+    monkeypatch.setenv(jit_runner.VERIFY_ENV, "1")
+    rt_j, jit = run_scenario("jit", seed)
+    assert rt_j._batch_runner.jit is True and rt_j._batch_runner.verify is True
+    monkeypatch.delenv(jit_runner.VERIFY_ENV)
+    _, general = run_scenario("general", seed)
+    for k, (a, b) in enumerate(zip(jit, general)):
+        assert_same(a, b, f"around action {k // 2} (verified)")
+
+
+def _jogging(path: str):
+    rt, reader = build(path)
+    send(rt, 0, PROGRAM + b"jv=100000;bg;")
+    send(rt, 1, PROGRAM + b"jv=-80000;bg;")
+    rt.advance_to(int(0.05e9))
+    return rt, reader
+
+
+def test_a_direct_write_without_touch_is_skipped_and_verify_names_it(monkeypatch):
+    """The skip is real: a gain written straight into the attribute (no touch) is not seen by the runner's next
+    calls (the state then differs from the general path's); with touch() it is (the same state); with
+    RIG_SIM_JIT_VERIFY=1 the untouched write raises StaleServoState naming the attribute."""
+    monkeypatch.delenv(jit_runner.VERIFY_ENV, raising=False)  # (the suite may run with it on)
+    res = {}
+    for path, touch in (("general", False), ("jit", True), ("jit", False)):
+        rt, reader = _jogging(path)
+        sv = rt.drives[0].servo
+        sv.kvp *= 3.0
+        if touch:
+            sv.touch()
+        rt.advance_to(int(0.08e9))
+        res[(path, touch)] = snapshot(rt, reader)
+    assert_same(res[("jit", True)], res[("general", False)], "touched")
+    with pytest.raises(AssertionError):
+        assert_same(res[("jit", False)], res[("general", False)], "not touched")
+    monkeypatch.setenv(jit_runner.VERIFY_ENV, "1")
+    rt, _ = _jogging("jit")
+    assert rt._batch_runner.verify
+    rt.drives[1].servo.ff2 = 0.5
+    with pytest.raises(jit_runner.StaleServoState, match=r"sv1\.ff2.*touch\(\)"):
+        rt.advance_to(int(0.06e9))
+    rt, _ = _jogging("jit")
+    rt.drives[0].servo.tc = 0  # same bits as 0.0, but an int: the type check names it
+    with pytest.raises(jit_runner.StaleServoState, match=r"sv0\.tc is int"):
+        rt.advance_to(int(0.06e9))
+    rt, _ = _jogging("jit")
+    rt.drives[0].servo.vx_buf = list(rt.drives[0].servo.vx_buf)  # a new list (same values)
+    with pytest.raises(jit_runner.StaleServoState, match=r"sv0\.vx_buf"):
+        rt.advance_to(int(0.06e9))
+
+
+def _servo():
+    sv = servo_mod.Servo(counts_per_rev=4096, loop_rate_hz=4000.0, skew_ppm=20.0, vx_window=16)
+    sv.init_position(0.3)
+    return sv
+
+
+STATE_METHODS = [
+    ("set_true_period", (1 / 4000.0,)), ("init_position", (0.7,)), ("set_gains", (1.0, 2.0, 3.0, 4.0, 1.0)),
+    ("set_current_limits", (1.0, 2.0, 0.5)), ("set_smoothing", (20,)), ("enable", ()), ("disable", ()),
+    ("fault", (codes.MF_SPEED_ERROR,)), ("_reset_loop", ()), ("start_ptp", (5000, 1e5, 1e6, 1e6)),
+    ("start_jog", (1e4, 1e6, 1e6)), ("set_position", (123,)), ("touch", ()),
+]
+
+
+@pytest.mark.parametrize("name,args", STATE_METHODS, ids=[m for m, _ in STATE_METHODS])
+def test_every_servo_method_that_changes_state_bumps_gen(name, args):
+    sv = _servo()
+    sv.start_jog(1e4, 1e6, 1e6)  # (so that stop has something to stop)
+    g = sv.gen
+    getattr(sv, name)(*args)
+    assert sv.gen > g
+    g = sv.gen
+    sv.stop(1e6)  # (also when there is nothing to stop: cheap, and never wrong)
+    assert sv.gen > g
+
+
+def test_every_servo_method_is_classified():
+    """A new Servo method must be listed here: in STATE_METHODS (it bumps gen) or as one that leaves the state
+    to the loop or only reads it."""
+    not_state = {"step", "_profile", "_trap_finished", "moving", "stop"}  # stop: tested above
+    methods = {n for n, v in vars(servo_mod.Servo).items() if callable(v) or isinstance(v, property)}
+    assert methods - not_state - {m for m, _ in STATE_METHODS} == {"__init__"}
+
+
+def test_the_interpreter_touches_for_commands_but_not_for_queries():
+    rt, _ = build("jit")
+    d = rt.drives[0]
+    for line, bumps in ((b"px;", False), (b"kp[2];", False), (b"mo;", False), (b"jv=1000;", True),
+                        (b"mo=1;", True), (b"bg;", True), (b"st;", True), (b"sf=10;", True), (b"vx;", False)):
+        g = d.servo.gen
+        d.receive(line, rt.t_ns)
+        assert (d.servo.gen > g) is bumps, line
+    g = d.servo.gen
+    d.trip(codes.MF_SPEED_ERROR)
+    assert d.servo.gen > g and d.servo.bt_k == servo_mod.NEVER
