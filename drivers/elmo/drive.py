@@ -19,6 +19,7 @@ import errno
 import os
 import select
 import threading
+from bisect import bisect_right
 from itertools import repeat
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Sequence
@@ -65,6 +66,11 @@ PACE_MARGIN_BYTES: int | None = 2
 # (After the margin's wake the last bytes are read as they come, without asking in_waiting first on a virtual
 # clock: the same reads at the same instants as before. A second sleep to the expected end, once a switch that
 # was off, is gone: it saved no port call over that and woke late for a shorter reply.)
+# A port that offers ``read_terminated`` (the in-process simulated port on a virtual clock) gives an echo-off line's
+# replies in ONE call at the instant the reads below would have ended (the same bytes; declined -- nothing read --
+# whenever those reads could go another way: a '?', CR, LF or 8-bit byte, a byte beyond the last ';', replies
+# not all there within a read's timeout). False: the general reads on every port (kept tested).
+READ_TERMINATED = True
 # Lines whose encoding is kept (bytes, shape, commands as bytes): a tick's few shapes; JV lines differ by value
 LINE_CACHE_SIZE = 64
 # Registers whose value is text; every other query answers a number (anything else is a garbled reply).
@@ -229,6 +235,8 @@ class ElmoDrive:
         self._closed = False
         self._reply_ns: dict[str, int] = {}  # paced reading: how long the last line of each shape took
         self._reply_len: dict[str, int] = {}  # paced reading: how many bytes its replies were
+        # (replies, expected bytes, margin) -> read_terminated's done_at
+        self._pacers: dict[tuple[int, int, int | None], Any] = {}
         # line text -> (bytes, shape, value keys)
         self._lines: dict[str, tuple[bytes, str, tuple[str, ...]]] = {}
         baud = getattr(port, "baudrate", None) or baudrate
@@ -316,7 +324,9 @@ class ElmoDrive:
                 t_write = self.clock.now_ns()
                 _posix_write(port, fd, line)
             else:
-                if port.in_waiting:
+                # (a port that proved nothing can have arrived since the last read_terminated: no in_waiting)
+                idle = getattr(port, "input_idle", None) if READ_TERMINATED else None
+                if (idle is None or not idle()) and port.in_waiting:
                     port.reset_input_buffer()
                 t_write = self.clock.now_ns()
                 port.write(line)
@@ -340,15 +350,55 @@ class ElmoDrive:
     def _receive(self, f: "_InFlight", want_replies: bool = True) -> tuple[list[Reply], int, int]:
         """Read and parse the replies of the line ``f``; ``want_replies=False``: the values only (``parsed``,
         ``has_error``) when the line came whole and plain (transact_concurrently builds a Sample of them)."""
-        parser, command_text, received = f.parser, f.command_text, f.received
         clock = self.clock
-        t_last = 0
         if f.wake_ns is not None and clock.now_ns() < f.wake_ns:
             clock.sleep_until_ns(f.wake_ns)
         # paced reading, after a part of the replies: sleep while most of the rest is on the line (the last
         # line of this shape had `expect` bytes; wake PACE_MARGIN_BYTES early) instead of once per chunk
         expect = (self._reply_len.get(f.shape) if f.shape is not None and PACE_MARGIN_BYTES is not None
                   else None)
+        fast = None  # the line's replies, taken in one read_terminated call
+        if f.parser is None and f.fd is None and READ_TERMINATED and not f.received:
+            port = self.port
+            read_terminated = getattr(port, "read_terminated", None)
+            if read_terminated is not None and getattr(clock, "virtual", False):
+                count = len(f.texts)
+                done_at = None
+                if f.quiet_ns is not None and expect is not None:
+                    key = (count, expect, PACE_MARGIN_BYTES)
+                    done_at = self._pacers.get(key)
+                    if done_at is None:
+                        if len(self._pacers) >= LINE_CACHE_SIZE:
+                            self._pacers.clear()
+                        done_at = self._pacers[key] = self._paced_done_at(count, expect)
+                try:
+                    fast = read_terminated(count, b";", None, done_at, _SLOW_BYTE, MAX_VALUE_BYTES)
+                except (serial.SerialException, OSError) as exc:
+                    raise ElmoConnectionError(
+                        self.name, f"read failed after {f.command_text!r} ({exc}); the drive or cable was lost"
+                    ) from exc
+                if fast is not None:
+                    info = f.info
+                    if info is not None:
+                        # what the loop below does with it (one chunk: as many ';' as replies, plain, ending in
+                        # ';'): the values as bytes unless the last may be an error byte whose '?' is to come
+                        whole = fast.split(b";")
+                        whole.pop()
+                        last = whole[-1]
+                        if (last == b"" if info[1] else
+                                not (len(last) == 1 and not last.isalnum() and last not in b"+-.")):
+                            f.received += fast
+                            return self._whole_replies(f, whole, clock.now_ns(), want_replies)
+                    expect = None  # (the pacing is in done_at: when the reads below would have ended)
+        return self._receive_general(f, want_replies, expect, fast)
+
+    def _receive_general(self, f: "_InFlight", want_replies: bool, expect: int | None,
+                         fast: bytes | None) -> tuple[list[Reply], int, int]:
+        """``_receive`` after the wake: the reads, as the port delivers; ``fast``: the first chunk, taken by
+        read_terminated (then ``expect`` is None)."""
+        parser, command_text, received = f.parser, f.command_text, f.received
+        clock = self.clock
+        t_last = 0
         quiet_ns = f.quiet_ns
         fd = f.fd
         port = self.port
@@ -376,6 +426,9 @@ class ElmoDrive:
             try:
                 if fd is not None:
                     chunk = _posix_read(fd, read_timeout)
+                elif fast is not None:
+                    chunk, fast = fast, None
+                    t_now = now_ns()
                 elif drained:  # (no sleep since the last read: the clock still reads t_now)
                     size = need if need > 1 else 1
                     chunk = read(size)
@@ -469,42 +522,13 @@ class ElmoDrive:
                         raise ElmoProtocolError(str(exc), command_text, bytes(received), self.name) from None
                     break
         t_done = self.clock.now_ns()
+        if whole is not None:
+            return self._whole_replies(f, whole, t_done, want_replies)
         if f.shape is not None:
             # converges on the replies' arrival: waking after it makes the next wait shorter
             self._reply_ns[f.shape] = t_done - f.t_write_ns
             self._reply_len[f.shape] = len(received)
         self.stats.bytes_read += len(received)
-        if whole is not None:
-            parsed = []
-            for k, (p, text_ok) in enumerate(zip(whole, f.info[0])):
-                # int(b"-12") == -12: [-]digits without a decode (parse_value's int for them)
-                if p.isdigit() or (p[:1] == b"-" and p[1:].isdigit()):
-                    parsed.append(int(p))
-                    continue
-                if not p:  # an assignment's or action's answer: parse_value's ''
-                    if not text_ok:
-                        raise ElmoProtocolError(f"garbled value '' for {f.texts[k]!r} (a number was expected)",
-                                                command_text, bytes(received), self.name)
-                    parsed.append("")
-                    continue
-                # [+-]digits.digits (a current, say): parse_value's float for them, without its regex
-                a, dot, b = p.partition(b".")
-                if dot and b.isdigit():
-                    s0 = a[:1]
-                    if a.isdigit() or ((s0 == b"-" or s0 == b"+") and a[1:].isdigit()):
-                        parsed.append(float(p))
-                        continue
-                s = p.decode("ascii")
-                v = parse_value(s)
-                if type(v) is str and not text_ok:
-                    raise ElmoProtocolError(f"garbled value {s!r} for {f.texts[k]!r} (a number was "
-                                            "expected)", command_text, bytes(received), self.name)
-                parsed.append(v)
-            replies = _Replies([_plain_reply(c, p.decode("ascii")) for c, p in zip(f.texts, whole)]
-                               if want_replies else ())
-            replies.parsed = parsed
-            replies.has_error = False
-            return replies, f.t_write_ns, t_done
         replies = _Replies(parser.replies)
         replies.parsed = parsed = []
         has_error = False
@@ -527,6 +551,77 @@ class ElmoDrive:
                 has_error = True
         replies.has_error = has_error
         return replies, f.t_write_ns, t_done
+
+    def _whole_replies(self, f: "_InFlight", whole: list[bytes], t_done: int,
+                       want_replies: bool) -> tuple[list[Reply], int, int]:
+        """The end of ``_receive`` for a line whose replies came whole and plain (``whole``: the values as bytes;
+        ``f.received``: every byte read): the pacing's figures kept, the values parsed in one pass."""
+        received = f.received
+        command_text = f.command_text
+        if f.shape is not None:
+            # converges on the replies' arrival: waking after it makes the next wait shorter
+            self._reply_ns[f.shape] = t_done - f.t_write_ns
+            self._reply_len[f.shape] = len(received)
+        self.stats.bytes_read += len(received)
+        parsed = []
+        for k, (p, text_ok) in enumerate(zip(whole, f.info[0])):
+            # int(b"-12") == -12: [-]digits without a decode (parse_value's int for them)
+            if p.isdigit() or (p[:1] == b"-" and p[1:].isdigit()):
+                parsed.append(int(p))
+                continue
+            if not p:  # an assignment's or action's answer: parse_value's ''
+                if not text_ok:
+                    raise ElmoProtocolError(f"garbled value '' for {f.texts[k]!r} (a number was expected)",
+                                            command_text, bytes(received), self.name)
+                parsed.append("")
+                continue
+            # [+-]digits.digits (a current, say): parse_value's float for them, without its regex
+            a, dot, b = p.partition(b".")
+            if dot and b.isdigit():
+                s0 = a[:1]
+                if a.isdigit() or ((s0 == b"-" or s0 == b"+") and a[1:].isdigit()):
+                    parsed.append(float(p))
+                    continue
+            s = p.decode("ascii")
+            v = parse_value(s)
+            if type(v) is str and not text_ok:
+                raise ElmoProtocolError(f"garbled value {s!r} for {f.texts[k]!r} (a number was "
+                                        "expected)", command_text, bytes(received), self.name)
+            parsed.append(v)
+        replies = _Replies([_plain_reply(c, p.decode("ascii")) for c, p in zip(f.texts, whole)]
+                           if want_replies else ())
+        replies.parsed = parsed
+        replies.has_error = False
+        return replies, f.t_write_ns, t_done
+
+    def _paced_done_at(self, count: int, expect: int):
+        """When ``_receive``'s reads of a paced echo-off line end (virtual clock, nothing read yet): ``done_at``
+        for ``read_terminated``, given the arrivals ``times`` of the bytes up to the ``count``-th ';' (a byte
+        beyond them not arrived by then: read_terminated's own check) and ``now``. The loop's first read takes
+        what has arrived (at least ``count`` bytes: it waits for the ``count``-th); unless that ends the line,
+        the margin's sleep (the last line of that shape had ``expect`` bytes); then the rest as it comes: the
+        line ends at the last ';' or at the wake if later."""
+        byte_time_s = self._byte_time_s
+        margin = PACE_MARGIN_BYTES
+        margin_ns = int(margin * byte_time_s * 1e9)
+
+        def done_at(times: Sequence[int], now: int) -> int:
+            n0 = bisect_right(times, now)
+            if n0 >= count:
+                len1, t1 = n0, now
+            else:
+                len1, t1 = count, times[count - 1]  # (> now)
+            last = times[-1]
+            if len1 >= len(times):
+                return t1  # the first read ended the line
+            rest = expect - len1
+            if rest > margin:
+                wake = t1 + int(rest * byte_time_s * 1e9) - margin_ns
+                if wake > t1:
+                    t1 = wake
+            return t1 if t1 > last else last
+
+        return done_at
 
     def _read_some(self, command_text: str, received: bytearray, at_least: int = 1) -> bytes:
         try:
