@@ -14,6 +14,8 @@ recording flushed and closed, the manifest updated, and one line saying why.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
 import platform
 import subprocess
@@ -61,6 +63,25 @@ PX_GATE_FRACTION = 0.25  # PX must advance as VX says to within this share of a 
 PX_GATE_COUNTS = 100
 RECORD_EVERY_S = 0.2  # telemetry batches; + the recorder's flush interval = the most a crash can lose
 FLUSH_INTERVAL_S = 0.3
+GC_GEN0_THRESHOLD = 10_000
+"""The cyclic collector's youngest-generation threshold while the loop runs (Python's default: 700). The loop
+makes ~10^5 short-lived objects per second that form no cycles; with the start-up objects frozen out of the
+collector's view (``gc.freeze``) and this threshold its passes are ~8x rarer and each scans only the loop's own
+young objects: ~2 % of the loop's CPU on the simulated rig, and fewer pauses in a 7-ms tick on hardware.
+Restored when the loop ends."""
+
+
+@contextlib.contextmanager
+def _collector_tuned():
+    """``GC_GEN0_THRESHOLD`` and ``gc.freeze()`` for the duration of the loop; the previous state afterwards."""
+    old = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(GC_GEN0_THRESHOLD, *old[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*old)
+        gc.unfreeze()
 PHASE_SETTLE_NS = 200_000_000  # after a planned phase move, before its errors count
 RESPONSE_LAG_LOOP_S = 0.005  # ~1/KP[3] of the position loop with the report's gains (187.5 /s)
 ECHO_OFF = True  # EO=0 while moving: a tick's replies cost ~37 instead of ~49 bytes per drive at the baud rate
@@ -419,7 +440,8 @@ class Runner:
                 self.ui.message(f"warning: {w}")
             self.ui.start(self.camp.name, len(self.steps),
                           estimated_duration_s(self.steps, self.camp.ramp_hz_per_s, self.camp.settle_s))
-            self._loop(rec, manifest, summaries)
+            with _collector_tuned():
+                self._loop(rec, manifest, summaries)
         except RunAbort as exc:
             reason, fault = exc.reason, exc.fault
         except StartupError as exc:
