@@ -628,12 +628,7 @@ class WireLink:
     def pop_ready(self, t_ns: int | None = None, max_bytes: int | None = None) -> bytes:
         """Bytes that have reached the host by ``t_ns`` (at most ``max_bytes``)."""
         now = t_ns if type(t_ns) is int else self._now(t_ns)
-        rt = self._runtime
-        if rt is not None:  # (_pump inlined; run_events only when something is due)
-            if not rt.caught_up(now):
-                rt.run_events(now)
-            if self._to_drive:
-                self._catch_up()
+        self._pump(now)
         lock = self._lock
         lock.acquire()
         try:
@@ -653,12 +648,7 @@ class WireLink:
     def ready_count(self, t_ns: int | None = None) -> int:
         """How many bytes have reached the host by ``t_ns`` and are not read yet (``in_waiting``)."""
         now = t_ns if type(t_ns) is int else self._now(t_ns)
-        rt = self._runtime
-        if rt is not None:  # (_pump inlined; run_events only when something is due)
-            if not rt.caught_up(now):
-                rt.run_events(now)
-            if self._to_drive:
-                self._catch_up()
+        self._pump(now)
         lock = self._lock
         lock.acquire()
         try:
