@@ -400,7 +400,7 @@ class WireLink:
         text ``text`` from byte ``start`` on. As long as the link is as that write left
         it -- every byte before the command handed to the drive, none of the command's yet, still no line
         faults -- the drive takes the command in one call (under the runtime's lock, which is the drive's) and
-        its echo and answer are queued in closed form (``_answer``); otherwise ``_on_terminator`` hands over
+        its echo and answer are queued in closed form (``_answer``: ``reply_arrivals``); otherwise ``_on_terminator`` hands over
         the bytes up to the terminator, in general."""
         seg, start, k, text = self._commands.popleft()
         q = self._to_drive
@@ -412,49 +412,8 @@ class WireLink:
                 seg[2] = k + 1
             else:
                 q.popleft()
-            if echoed or len(out) < 2:
-                if out or echoed:
-                    self._answer(text if echoed else b"", seg[0] + start * self._byte_ns, out, t_ns)
-                return
-            # the common case, an answer of two or more bytes and no echo: _answer's closed form inlined
-            # (reply_arrivals and _jitter_ns, the same arithmetic and random draws; tests/sim_transport pin it)
-            m = len(out)
-            lock = self._lock
-            lock.acquire()
-            try:
-                if not self.connected:
-                    return
-                byte = self._byte_ns
-                stall = self._stall_until
-                depart = t_ns if t_ns > stall else stall
-                if depart < self._drive_tx_free:
-                    depart = self._drive_tx_free
-                free = depart + byte
-                lat = self._latency_ns
-                a0 = free + lat
-                if a0 < self._last_arrival:
-                    a0 = self._last_arrival
-                depart = t_ns + self._processing_ns
-                jit_us = cfg.jitter_us
-                if jit_us > 0:  # (_jitter_ns)
-                    depart += int(-_log(1.0 - self._rng.random()) / (1.0 / jit_us) * 1000)
-                if depart < stall:
-                    depart = stall
-                if depart < free:
-                    depart = free
-                a1 = depart + byte + lat
-                if a1 < a0:
-                    a1 = a0
-                last = a1 + (m - 2) * byte
-                self._rx += out
-                times = self._rx_t
-                times.append(a0)
-                times.extend(range(a1, last + 1, byte) if byte else (a1,) * (m - 1))
-                self._drive_tx_free = depart + (m - 1) * byte
-                self._last_arrival = last
-                self._stats.drive_bytes += m
-            finally:
-                lock.release()
+            if out or echoed:
+                self._answer(text if echoed else b"", seg[0] + start * self._byte_ns, out, t_ns)
             return
         self._on_terminator(seg[3] + k, t_ns)
 

@@ -171,6 +171,17 @@ class WhistleDrive:
         with self._lock:
             return self.receive_command_held(text, term, t_ns)
 
+    def _reach(self, t_ns: int) -> None:
+        """The plant integrated up to a command's instant ``t_ns`` (a step hook's error counted, not raised: the
+        command is still answered), and ``t_ns`` the instant the command's replies are taken at."""
+        runtime = self.runtime
+        if t_ns - runtime.t_ns >= runtime.period_ns:  # (advance_to's own early out, without the call)
+            try:
+                runtime.advance_to(t_ns)
+            except Exception:
+                self.internal_errors += 1
+        self._now_ns = t_ns
+
     def receive_command_held(self, text: bytes, term: int, t_ns: int) -> tuple[bool, bytes]:
         """``receive_command`` for a caller that holds the drive's lock already (a runtime event: the runtime's
         lock is the drive's)."""
@@ -181,13 +192,7 @@ class WhistleDrive:
                 and (term == 0x3B or term == 0x0D) and len(text) <= self.config.max_line_chars):
             # a plain query met before: what _end_of_message does for it, without the parsing
             reply_fn, raw = hit
-            runtime = self.runtime
-            if t_ns - runtime.t_ns >= runtime.period_ns:  # (advance_to's own early out, without the call)
-                try:
-                    runtime.advance_to(t_ns)
-                except Exception:
-                    self.internal_errors += 1
-            self._now_ns = t_ns
+            self._reach(t_ns)
             try:
                 reply = reply_fn(self)
             except CommandError as exc:
@@ -254,13 +259,7 @@ class WhistleDrive:
         text = raw.translate(_WHITESPACE) if " " in raw or "\t" in raw or "\n" in raw else raw
         if not text:
             return b""  # a bare terminator is echoed and ignored
-        runtime = self.runtime
-        if t_ns - runtime.t_ns >= runtime.period_ns:  # (advance_to's own early out, without the call)
-            try:
-                runtime.advance_to(t_ns)
-            except Exception:
-                self.internal_errors += 1
-        self._now_ns = t_ns
+        self._reach(t_ns)
         try:
             value = self._execute(text)
         except CommandError as exc:
