@@ -13,8 +13,12 @@ absorb speed changes and a constant acceleration, so φ is found during the freq
 pieces the ramp's curvature — ½·a·t² ≈ 600 counts over a 16-sample piece at 8 Hz/s — hid the 60-count effect
 until the ramp's samples had left the window, ~3.5 s after the ramp), using only samples taken while the crank
 turns fast enough to tell. Until φ is found and the window is full the fit is repeated every ``chunk``
-samples, then every ``refit_every``; the best phase is then refined to the middle of the interval that fits
-best (a grid 10× finer: at 7 Hz the coarse 2.5-µs grid alone is worth 0.006° of phase).
+samples, then every ``refit_every``. Any phase between the two query residues that flank the true one fits a
+window equally well (a time shift common to a piece's samples leaves its scatter unchanged), so each fit gives an
+interval: the run of best coarse phases, its ends found on a grid 10× finer. The phase is the middle of what
+every full window so far allows (their intersection): with a host that ticks steadily the residues cluster in a
+few drifting bands and one window's interval can be tens of µs wide — at 4 Hz 10 µs is 0.014° of phase — while
+the intersection narrows to about a µs as the bands move past.
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ import numpy as np
 
 
 class SamplePhase:
+    EDGE_SLACK_US = 0.5  # a query's TM is known to about a µs (TM counts whole µs): each plateau is widened by it
+
     def __init__(self, period_us: float = 250.0, window: int = 400, chunk: int = 16,
                  refit_every: int = 100, grid_step_us: float = 2.5, min_counts_per_period: float = 3.0) -> None:
         if period_us <= 0:
@@ -38,6 +44,7 @@ class SamplePhase:
         self._since = 0
         self._grid = np.arange(0.0, self.period_us, grid_step_us)
         self.phase_us: float | None = None
+        self._feasible: tuple[float, float] | None = None  # the phases every fit so far allows, µs
         self.contrast: float = 0.0  # scatter reduction of the best phase vs the median phase (diagnostic)
         # the pieces' sums of the last fit, for the coarse and the fine grid (the same results, computed once)
         self._coarse, self._fine = PieceCache(), PieceCache()
@@ -69,17 +76,32 @@ class SamplePhase:
         best = int(np.argmin(rss))
         med = float(np.median(rss))
         self.contrast = med / rss[best] if rss[best] > 0 else float("inf")
-        if self.contrast > 2.0:  # only trust a clear minimum
-            self.phase_us = self._refine(tm, px, float(self._grid[best]))
+        if self.contrast <= 2.0:  # only trust a clear minimum
+            return
+        run = plateau_run(rss, best)
+        if run is None:
+            return
+        lo_us, hi_us = self._edges(tm, px, run)
+        # a window still filling (the frequency ramp) is no lasting constraint: only full windows are intersected
+        prior = self._feasible if len(self._tm) >= (self._tm.maxlen or 0) else None
+        self._feasible = intersect_circular(prior, (lo_us - self.EDGE_SLACK_US, hi_us + self.EDGE_SLACK_US),
+                                            self.period_us)
+        self.phase_us = (0.5 * (self._feasible[0] + self._feasible[1])) % self.period_us
 
-    def _refine(self, tm: np.ndarray, px: np.ndarray, coarse_us: float) -> float:
-        """The middle of the interval of phases that fit best, on a grid 10× finer around the coarse minimum.
+    def _edges(self, tm: np.ndarray, px: np.ndarray, run: tuple[int, int]) -> tuple[float, float]:
+        """The interval of phases that fit this window best, on a grid 10× finer across the coarse plateau and
+        one coarse step beyond each of its ends (a narrower plateau between two coarse points has a lower
+        scatter than any coarse point: it is found there).
 
         The scatter changes only where φ crosses a query's residue (which sample that query is assigned), so
-        the best phases form a plateau between two residues; a coarse grid point is anywhere on or near it.
-        Its middle is the estimate least likely to assign a query near either edge to the wrong sample."""
+        the best phases form a plateau between two residues. A time shift common to every sample leaves a
+        quadratic piece's scatter unchanged, so any phase on the plateau fits equally well; its middle is the
+        estimate least likely to be off by more than the plateau's half width. Returns ``(lo, hi)`` in µs with
+        ``lo <= hi`` (``hi`` may pass the period)."""
         step = float(self._grid[1] - self._grid[0]) if len(self._grid) > 1 else self.period_us
-        fine = coarse_us + np.linspace(-step, step, 21)
+        first, length = run
+        lo_c = float(self._grid[first])
+        fine = lo_c - step + np.arange(10 * (length + 1) + 1) * (step / 10.0)
         rss = self._fine.chunk_rss(tm, px, np.mod(fine, self.period_us), self.period_us, self.chunk)
         best = int(np.argmin(rss))
         tol = 1e-9 * max(1.0, abs(float(rss[best])))
@@ -88,7 +110,43 @@ class SamplePhase:
             lo -= 1
         while hi < len(fine) - 1 and rss[hi + 1] <= rss[best] + tol:
             hi += 1
-        return float(0.5 * (fine[lo] + fine[hi])) % self.period_us
+        return float(fine[lo]), float(fine[hi])
+
+
+def plateau_run(rss: np.ndarray, best: int) -> tuple[int, int] | None:
+    """The circular run of grid points around ``best`` whose scatter equals ``rss[best]`` (to 1e-9 relative):
+    ``(first index, length)``. None when the whole grid is flat (nothing tells the phase)."""
+    g = len(rss)
+    floor = float(rss[best])
+    tol = 1e-9 * max(1.0, abs(floor))
+    flat = rss <= floor + tol
+    if bool(flat.all()):
+        return None
+    first = best
+    while flat[(first - 1) % g]:
+        first -= 1
+    last = best
+    while flat[(last + 1) % g]:
+        last += 1
+    return first % g, last - first + 1
+
+
+def intersect_circular(old: tuple[float, float] | None, new: tuple[float, float],
+                       period: float) -> tuple[float, float]:
+    """The intersection of two intervals of phase on a circle of ``period`` (each ``(lo, hi)``, shorter than the
+    period), ``new`` where they do not meet (or ``old`` is None).
+
+    The drive's loop runs on the crystal that counts its TM, so its sample phase is one constant; each window's
+    plateau is a constraint on it, and their intersection narrows it as the queries' residues move. Intervals
+    that do not meet mean the phase changed (the drive was reset, its TM set): the newest window wins."""
+    if old is None:
+        return new
+    mid_old, mid_new = 0.5 * (old[0] + old[1]), 0.5 * (new[0] + new[1])
+    shift = period * round((mid_old - mid_new) / period)
+    lo, hi = max(old[0], new[0] + shift), min(old[1], new[1] + shift)
+    if lo > hi:
+        return new
+    return lo, hi
 
 
 def chunk_rss(tm_us: np.ndarray, px: np.ndarray, grid_us: np.ndarray, period_us: float, chunk: int) -> np.ndarray:

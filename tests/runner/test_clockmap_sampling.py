@@ -48,6 +48,36 @@ def test_finds_it_during_the_frequency_ramp():
     assert sp.phase_us is not None and _circ_err(sp.phase_us, 137.7) < 1.3
 
 
+def _paced_telemetry(phase_us, v0, n, seed):
+    """Queries from a host that ticks at a steady 120 Hz on its own clock (20 ppm off the drive's), a longer tick
+    now and then (status reads): the queries' residues fall in a few slowly drifting bands, leaving gaps of tens
+    of µs around the sample phase in any one window. The drive's TM counts whole µs."""
+    rng = np.random.default_rng(seed)
+    dt = np.full(n, 1e6 / 120.0)
+    u = rng.uniform(size=n)
+    dt[u < 0.05] += 374.0
+    dt[u < 0.01] += 530.0
+    tq = 1e6 + np.floor(np.cumsum(dt) * (1 + 20e-6)) + 0.17  # TM of each query, µs
+    ts = tq - np.mod(tq - phase_us, PERIOD_US)
+    px = np.floor(v0 * (ts - tq[0]) * 1e-6).astype(int)
+    return tq, px
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_steadily_paced_host_still_pins_the_phase_within_a_microsecond(seed):
+    """A window's best phases form a plateau as wide as the gap between the residues around the true phase (any
+    common time shift fits a quadratic piece equally well). The estimate is the middle of what every full window
+    so far allows: within a µs once the bands have moved past it (1000 queries, 8 s at 120 Hz)."""
+    phi = float(np.random.default_rng(100 + seed).uniform(0.0, PERIOD_US))
+    sp = SamplePhase(PERIOD_US)
+    errs = []
+    for i, (tq, px) in enumerate(zip(*_paced_telemetry(phi, 144000.0, 3000, seed))):  # 4 Hz
+        sp.add(float(tq), int(px), 144000.0)
+        if i >= 1000:
+            errs.append(_circ_err(sp.phase_us, phi))
+    assert max(errs) < 1.0
+
+
 def test_no_phase_from_a_crank_too_slow_to_tell():
     sp = _found(100.0, 4000.0, 0.0)  # 1 count per loop period: below min_counts_per_period
     assert sp.phase_us is None

@@ -40,34 +40,18 @@ def test_piece_cache_equals_chunk_rss_exactly(shift):
         assert np.array_equal(got, chunk_rss(t, p, grid, PERIOD_US, 16))
 
 
-def _plain_sample_phase_fit(sp: SamplePhase, tm_hist, px_hist):
-    """SamplePhase's fit with the plain chunk_rss (the code before the cache), for comparison."""
-    n = (len(tm_hist) // sp.chunk) * sp.chunk
-    tm = np.asarray(tm_hist, dtype=np.float64)[-n:]
-    px = np.asarray(px_hist, dtype=np.float64)[-n:]
-    rss = chunk_rss(tm, px, sp._grid, sp.period_us, sp.chunk)
-    best = int(np.argmin(rss))
-    med = float(np.median(rss))
-    contrast = med / rss[best] if rss[best] > 0 else float("inf")
-    if contrast <= 2.0:
-        return None, contrast
-    step = float(sp._grid[1] - sp._grid[0])
-    coarse = float(sp._grid[best])
-    fine = coarse + np.linspace(-step, step, 21)
-    rss = chunk_rss(tm, px, np.mod(fine, sp.period_us), sp.period_us, sp.chunk)
-    b = int(np.argmin(rss))
-    tol = 1e-9 * max(1.0, abs(float(rss[b])))
-    lo = hi = b
-    while lo > 0 and rss[lo - 1] <= rss[b] + tol:
-        lo -= 1
-    while hi < len(fine) - 1 and rss[hi + 1] <= rss[b] + tol:
-        hi += 1
-    return float(0.5 * (fine[lo] + fine[hi])) % sp.period_us, contrast
+class _PlainRss:
+    """SamplePhase's scatter source without the cache: the plain chunk_rss every time."""
+
+    @staticmethod
+    def chunk_rss(tm, px, grid, period_us, chunk):
+        return chunk_rss(tm, px, grid, period_us, chunk)
 
 
 def test_sample_phase_with_cache_finds_what_the_plain_fit_finds():
     rng = np.random.default_rng(5)
-    sp = SamplePhase(PERIOD_US)
+    sp, plain = SamplePhase(PERIOD_US), SamplePhase(PERIOD_US)
+    plain._coarse = plain._fine = _PlainRss()
     tq = 1e6 + np.cumsum(8300.0 + rng.uniform(-800, 800, 900))
     ts = tq - np.mod(tq - 91.3, PERIOD_US)
     px = np.floor(252000.0 * (ts - tq[0]) * 1e-6).astype(int)
@@ -75,12 +59,9 @@ def test_sample_phase_with_cache_finds_what_the_plain_fit_finds():
     for t, p in zip(tq, px):
         before = sp._since
         sp.add(float(t), int(p), 252000.0)
-        if sp._since == 0 and before > 0:  # a fit ran: compare with the plain computation on the same window
-            phase, contrast = _plain_sample_phase_fit(sp, sp._tm, sp._px)
-            assert contrast == sp.contrast
-            if phase is not None:
-                assert phase == sp.phase_us
-            fits += 1
+        plain.add(float(t), int(p), 252000.0)
+        assert sp.contrast == plain.contrast and sp.phase_us == plain.phase_us
+        fits += sp._since == 0 and before > 0
     assert fits > 20 and sp.phase_us is not None
 
 
