@@ -146,7 +146,12 @@ def test_params_errors_name_the_file_and_write_nothing(suite, tmp_path):
 
 def test_analyze_puts_the_identified_friction_in_the_model_currents(suite, tmp_path):
     """The realistic rig's own friction is 0.02 N·m per crank (the simulator's): a file saying so brings the
-    model's mean current, step by step, to the measured one."""
+    model's mean current to the measured one.
+
+    One step's mean current (3 s, IQ at the telemetry rate) scatters by about 0.03 A (1 σ) from one simulator
+    realisation to the next around the model with friction (seeds 0–3: −0.08…+0.05 A), while the friction's
+    share is 0.072 A; so the comparison is over the campaign's six step × drive means (σ of their mean ≈ 0.012 A),
+    and each step is held to the noise's 3 σ."""
     rec = suite[0]["realistic_clean"]
     docs = {}
     for name, c in (("default", None), ("identified", 0.02)):
@@ -157,10 +162,16 @@ def test_analyze_puts_the_identified_friction_in_the_model_currents(suite, tmp_p
     assert docs["default"]["model"] == {"source": "default", "friction": None}
     m = docs["identified"]["model"]
     assert m["source"].endswith("p.yaml") and m["friction"]["crank2"]["coulomb_nm"]["negative"] == 0.02
+    r0, r1 = [], []  # measured - model, without and with the friction
     for s0, s1 in zip(docs["default"]["steps"], docs["identified"]["steps"]):
         for c0, c1 in zip(s0["currents_a"], s1["currents_a"]):
             assert c1["mean"] == c0["mean"]
-            assert abs(c1["mean"] - c1["model_mean"]) < 0.5 * abs(c0["mean"] - c0["model_mean"]), (s0["index"], c0, c1)
+            r0.append(c0["mean"] - c0["model_mean"])
+            r1.append(c1["mean"] - c1["model_mean"])
+            assert abs(r1[-1]) < 0.1, (s0["index"], c0, c1)
+    assert len(r1) == 6
+    assert float(np.mean(r0)) > 0.04  # the frictionless model misses the friction's current (0.072 A)
+    assert abs(float(np.mean(r1))) < min(0.025, np.mean(r0) / 3), (r0, r1)
     res = runner.invoke(app, ["analyze", rec, "--params", str(tmp_path / "p.yaml")])
     assert "friction in the model currents (+ / - direction): crank1 Coulomb 0.02 / 0.02 N·m" in \
         " ".join(res.output.split())
