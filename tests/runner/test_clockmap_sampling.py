@@ -97,3 +97,18 @@ def test_chunk_rss_is_the_residual_of_numpy_quadratic_fits():
             want += float(((y - np.polyval(c, x)) ** 2).sum())
         assert r == pytest.approx(want, rel=1e-6, abs=1e-6)
     assert np.argmin(got) == 1  # the true phase scatters least
+
+
+def test_a_new_sample_phase_replaces_the_remembered_one():
+    """A drive whose loop phase moves (reset, TM written) gives windows that no longer meet the remembered
+    interval: the newest window wins, and the estimate follows within a window's refits."""
+    sp = SamplePhase(PERIOD_US)
+    tq, px = _paced_telemetry(91.3, 144000.0, 3000, 7)
+    tq2, px2 = _paced_telemetry(180.0, 144000.0, 3000, 8)
+    for t, p in zip(tq[:1500], px[:1500]):
+        sp.add(float(t), int(p), 144000.0)
+    assert _circ_err(sp.phase_us, 91.3) < 1.0
+    shift = tq[1499] + 1e6 / 120.0 - tq2[1500]  # the second stream goes on where the first stops
+    for t, p in zip(tq2[1500:] + shift, px2[1500:] - px2[1500] + px[1499]):
+        sp.add(float(t), int(p), 144000.0)
+    assert _circ_err(sp.phase_us, (180.0 + shift) % PERIOD_US) < 1.0
