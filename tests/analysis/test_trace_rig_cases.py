@@ -160,7 +160,7 @@ def clean_run(rig_suite):
     return rig_suite[0]["clean"]
 
 
-def _trace_with(path, wrench=None, angle=None, **kw):
+def _trace_with(path, wrench=None, angle=None, step_hz=None, **kw):
     from rig.analysis.run_data import load_run
     from rig.analysis.trace.recordings import model_for_recording, runs_from_recording
     from rig.analysis.trace.runs import trace_runs
@@ -171,6 +171,9 @@ def _trace_with(path, wrench=None, angle=None, **kw):
         tw, w = run.wrench
         run.wrench = (tw, wrench(tw * 1e-9, w.copy()))
     runs = runs_from_recording(run, model)
+    if step_hz is not None:
+        runs = [r for r in runs if f"({step_hz:g} Hz," in r.name]
+        assert len(runs) == 1, [r.name for r in runs]
     if angle is not None:
         for r in runs:
             r.phi_rad = r.phi_rad - np.radians(angle)[None, :]
@@ -217,6 +220,17 @@ def test_crank_zero_offset_is_not_called_backlash(clean_run):
     rep = _trace_with(clean_run, angle=np.array([1.5, 0.0]))
     p = _one(rep, "crank_zero_offset", "fsm")
     assert p["axis"] == 1 and p["offset_deg"] == pytest.approx(1.5, rel=0.10)
+    assert not _effects(rep, "backlash")
+
+
+@pytest.mark.parametrize("step_hz", FREQS_HZ)
+def test_crank_zero_offset_on_one_step_alone(clean_run, step_hz):
+    """Each step traced alone finds the offset on its crank and none on the other: the acceleration's harmonics
+    (the fourth of 3.5 Hz is 14 Hz, on the unfiltered telemetry grid) are differentiated without the loss the
+    wrench group would take up in the zero-offset columns."""
+    rep = _trace_with(clean_run, angle=np.array([1.5, 0.0]), step_hz=step_hz)
+    p = _one(rep, "crank_zero_offset", "fsm")
+    assert p["axis"] == 1 and p["offset_deg"] == pytest.approx(1.5, abs=0.03), p
     assert not _effects(rep, "backlash")
 
 
