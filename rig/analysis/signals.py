@@ -213,10 +213,11 @@ def differentiate(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     would lose ``(w dt)^2 / 12`` of the acceleration's harmonics (2 % at 14 Hz on a 169 Hz grid), which a fit
     takes up in look-alike columns; the five-point stencil loses ``(w dt)^4 / 90`` (0.08 % there). It passes
     white noise (the PX time-stamp jitter on an unfiltered grid) at 1.28 x the three-point second difference's
-    RMS. Smoothing Savitzky-Golay derivatives (a window longer than the order + 1) pass less noise but lower the
-    acceleration above ~20 Hz on that grid, and the wrench model needs it there (on some seeds a traced campaign's
-    crank zero offset goes to the two-crank variant); the interpolating stencil keeps it. Fewer than five
-    samples: three-point central differences, ends copied from their neighbours."""
+    RMS. A smoothing Savitzky-Golay derivative (window 9, order 6: 0.05 % low at 14 Hz, 2.7 % at 28 Hz, 0.5 x
+    the three-point noise) leaves ~20 % smaller wrench residuals on the simulated suite, but 25-50 % larger fz
+    residuals on three of the five recordings whose wrench lags (20-40 ms; the delay's column needs the content
+    it lowers); the interpolating stencil lowers nothing. Fewer than five samples: three-point central
+    differences, ends copied from their neighbours."""
     x = np.asarray(x, dtype=float)
     n = x.shape[0]
     if n >= STENCIL:

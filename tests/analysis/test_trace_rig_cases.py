@@ -223,14 +223,15 @@ def test_crank_zero_offset_is_not_called_backlash(clean_run):
     assert not _effects(rep, "backlash")
 
 
-@pytest.mark.parametrize("step_hz", FREQS_HZ)
-def test_crank_zero_offset_on_one_step_alone(clean_run, step_hz):
+@pytest.mark.parametrize("step_hz, offset_deg", [(f, 1.5) for f in FREQS_HZ] + [(3.5, 3.0)])
+def test_crank_zero_offset_on_one_step_alone(clean_run, step_hz, offset_deg):
     """Each step traced alone finds the offset on its crank and none on the other: the acceleration's harmonics
     (the fourth of 3.5 Hz is 14 Hz, on the unfiltered telemetry grid) are differentiated without the loss the
-    wrench group would take up in the zero-offset columns."""
-    rep = _trace_with(clean_run, angle=np.array([1.5, 0.0]), step_hz=step_hz)
+    wrench group would take up in the zero-offset columns, and the columns carry the offset's second-order
+    change (tangents alone split 3 deg on the 3.5 Hz step into 3.6 and -0.6 deg on the two cranks)."""
+    rep = _trace_with(clean_run, angle=np.array([offset_deg, 0.0]), step_hz=step_hz)
     p = _one(rep, "crank_zero_offset", "fsm")
-    assert p["axis"] == 1 and p["offset_deg"] == pytest.approx(1.5, abs=0.03), p
+    assert p["axis"] == 1 and p["offset_deg"] == pytest.approx(offset_deg, abs=0.03), p
     assert not _effects(rep, "backlash")
 
 

@@ -215,10 +215,11 @@ class _Tracer:
 
 def columns_of(y_fixed: np.ndarray, cands: list[Candidate], coef: list[np.ndarray] | None = None) -> np.ndarray:
     """The columns of ``cands`` on the fit rows; the dependent ones (``build``) built on the prediction of
-    ``y_fixed`` plus the static ones with ``coef`` but the additive ones (at their first estimate when ``coef``
-    is None)."""
+    ``y_fixed`` plus the static ones (and those built on their own estimate, ``on_input``) with ``coef`` but the
+    additive ones (at their first estimate when ``coef`` is None)."""
     n = np.asarray(y_fixed).size
-    static = [c.columns if c.build is None else None for c in cands]
+    static = [c.columns if c.build is None else
+              (c.build(None, None if coef is None else coef[i]) if c.on_input else None) for i, c in enumerate(cands)]
     if all(s is not None for s in static):
         return np.concatenate(static, axis=1) if cands else np.zeros((n, 0))
     base = np.array(y_fixed, float)

@@ -37,6 +37,9 @@ class Candidate:
     ``build(prediction, coef) -> columns``: for an effect that acts on the model's output (a gain, a delay,
     cross-talk), the columns computed from the current model's prediction on the fit rows (``coef`` is the
     current estimate, None at first: a delay's secant is taken there); ``columns`` is then None.
+    ``on_input``: a ``build`` that does not read the prediction (a column that depends on the candidate's own
+    estimate, such as a crank zero offset's second-order column): its part of the model is in the prediction the
+    output-acting candidates are built on, as a static column's is.
     ``joint_test``: decide significance of the coefficients together (an amplitude and phase as a sine and
     cosine pair) instead of one by one. ``additive``: a term the measurement chain adds after the sensor's gain
     and timing (an amplifier offset or drift, mains hum): the output-acting candidates are not built on it.
@@ -56,6 +59,7 @@ class Candidate:
     group: str = ""
     model_changes: Callable[..., dict] | None = None
     build: Callable[[np.ndarray, np.ndarray | None], np.ndarray] | None = None
+    on_input: bool = False
     joint_test: bool = False
     additive: bool = False
     raw: np.ndarray | None = field(default=None, repr=False)

@@ -83,6 +83,75 @@ def zero_offset_candidates(name_target: str, per_crank: list[np.ndarray], stack)
     ]
 
 
+def second_order_angle_effects(lib: list[Candidate], model, phi: np.ndarray, dphi: np.ndarray, ddphi: np.ndarray,
+                               reduce: Callable[[np.ndarray], np.ndarray], residual: np.ndarray,
+                               step_rad: float = 1e-3, iterations: int = 8) -> list[Candidate]:
+    """``lib`` (FSM, fit rows) with its ``crank_zero_offset`` and ``backlash`` candidates built on their own
+    estimate (``on_input``; the joint refit iterates them). Both shift the crank angles, by ``d_k`` (an offset:
+    constant; play of width ``w``: ``-w/2 sign(tau_k)``), and the wrench changes by
+    ``f(phi + d) - f(phi) = sum_k d_k (df/dphi_k + 1/2 sum_l d_l d2f/dphi_k dphi_l) + O(d^3)``: each column is
+    the tangent plus half the second derivatives times the current shifts. Tangent columns alone leave the
+    second-order remainder, which on one speed the two-crank offset variant takes up (an added 1.5 deg on crank 1
+    then reads about +0.2 / -0.2 deg more on the two cranks). Before any estimate (scoring) the columns are taken
+    at the values that fit ``residual`` (the nominal residual) with them, without their bounds; the same residual
+    gives play on a crank whose torque never reverses a width of twice the offset, so the two stay one choice. ``reduce`` maps
+    full-rate stacked (channel-major) columns to fit rows; second derivatives by central differences of
+    ``step_rad``, per degree squared."""
+    deg = math.pi / 180.0
+    h = step_rad
+    st = lambda a: a.T.reshape(-1)
+    f = lambda q: model.reaction_wrench(q, dphi, ddphi)
+
+    def at(d1: float, d2: float) -> np.ndarray:
+        q = phi.copy()
+        q[:, 0] += d1
+        q[:, 1] += d2
+        return f(q)
+
+    f0 = at(0.0, 0.0)
+    hess = {(0, 0): (at(h, 0.0) - 2 * f0 + at(-h, 0.0)) / (h * h) * deg * deg,
+            (1, 1): (at(0.0, h) - 2 * f0 + at(0.0, -h)) / (h * h) * deg * deg,
+            (0, 1): (at(h, h) - at(h, -h) - at(-h, h) + at(-h, -h)) / (4 * h * h) * deg * deg}
+    hess[(1, 0)] = hess[(0, 1)]
+    sgn = np.sign(model.generalized_forces(phi, dphi, ddphi))
+    H = {k: reduce(st(v)[:, None])[:, 0] for k, v in hess.items() if k != (1, 0)}
+    H[(1, 0)] = H[(0, 1)]
+    cranks = {0: (0, 1), 1: (0,), 2: (1,)}
+
+    def builder(c: Candidate):
+        axis = int(c.fixed["axis"])
+        ks = cranks[axis]
+        if c.name == "crank_zero_offset":
+            T = [c.columns[:, j] for j in range(c.k)] if axis == 0 else [c.columns[:, 0]]
+
+            def cols(coef: np.ndarray) -> np.ndarray:
+                d = dict(zip(ks, (float(v) for v in coef)))
+                return np.stack([T[j] + 0.5 * sum(d[l] * H[(k, l)] for l in ks) for j, k in enumerate(ks)], axis=1)
+            return cols
+        # backlash: d_k = -w/2 s_k on the variant's cranks
+        B = c.columns[:, 0]
+        Q = reduce(st(0.25 * sum(sgn[:, k:k + 1] * sgn[:, l:l + 1] * hess[(k, l)] for k in ks for l in ks))[:, None])
+        return lambda coef: (B + 0.5 * float(coef[0]) * Q[:, 0])[:, None]
+
+    out = []
+    for c in lib:
+        if c.name not in ("crank_zero_offset", "backlash"):
+            out.append(c)
+            continue
+        cols = builder(c)
+        d = np.zeros(c.k)
+        lim = max(max(abs(v) for v in c.lower), max(abs(v) for v in c.upper))
+        for _ in range(iterations):
+            # the point the columns are taken at, not an estimate: a play fitted as a negative width still has
+            # the columns of the offset it matches (its bounds apply in the fit)
+            d = np.clip(np.linalg.lstsq(cols(d), residual, rcond=None)[0], -lim, lim)
+        n = copy.copy(c)
+        n.columns, n.raw, n.on_input = None, None, True
+        n.build = lambda pred, coef, cols=cols, d0=d: cols(d0 if coef is None else coef)
+        out.append(n)
+    return out
+
+
 DIRECTIONS = ("positive", "negative")
 
 

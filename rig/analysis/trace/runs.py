@@ -37,7 +37,8 @@ from rig.analysis.trace.engine import Z95, TraceResult, predict, trace_residual
 from rig.analysis.trace.library import Candidate, in_reach, zero_velocity_mask_cols
 from rig.analysis.trace.rig_library import (WRENCH_NAMES, Layout, aero_wrench_per_drag, backlash_wrench_columns,
                                             block_means, current_library, delay_presearch_s, model_friction,
-                                            output_candidates, stack2, wrench_library)
+                                            output_candidates, second_order_angle_effects, stack2,
+                                            wrench_library)
 from rig.analysis.trace.select import fold_ids
 from rig.analysis.trace.servo import apply_servo, servo_filter, servo_library
 from rig.analysis.trace.signals import TraceInputError
@@ -346,6 +347,7 @@ def wrench_group(model, P: list[_Prepared], n_blocks: int, calibration, wrench_o
     y_pd = red_meas(st(Wmeas_full)) * wcol
     y0_pd = red(st(Wm_full)) * wcol
     y, y0 = L.post(y_pd[:, None])[:, 0], L.post(y0_pd[:, None])[:, 0]
+    lib = second_order_angle_effects(lib, model, phi, dphi, ddphi, lambda X: post(red(X)), y - y0)
     delay0 = delay_presearch_s(y0, y, L)
     if calibration is None:
         from drivers.fsm.calibration import default_calibration
