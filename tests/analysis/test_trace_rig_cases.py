@@ -101,12 +101,21 @@ def test_coulomb_and_viscous_at_half_values_are_look_alikes(traced):
     """Half the suite's Coulomb and viscous friction together: after Coulomb friction the viscous part's held-out
     gain is small and its estimate correlates with Coulomb's by more than 0.9, so it is refused as a look-alike
     (the rule that keeps a backlash from being invented beside a DAQ delay) and Coulomb friction carries its
-    least-squares equivalent, c mean|w| over the campaign (equal time per step)."""
+    least-squares equivalent, c mean|w| over the campaign (equal time per step). Which of the two is fitted first
+    depends on the realisation (over simulator seeds 0-2: Coulomb, Coulomb, viscous); the other way round the viscous
+    estimate carries the Coulomb part's equivalent, Fc sum|w| / sum w^2, and Coulomb is the refused look-alike."""
     rep = traced["coulomb_viscous"]
     w = 2 * math.pi * np.array(FREQS_HZ)
-    expected = 0.125 + 0.006 * w.mean()
-    assert _one(rep, "coulomb_friction", "crank")["torque_nm"] == pytest.approx(expected, rel=0.05)
-    assert any("look-alike of coulomb_friction" in line for line in rep["why"]), rep["why"]
+    names = [e["name"] for e in rep["effects"]]
+    if "coulomb_friction" in names:
+        expected = 0.125 + 0.006 * w.mean()
+        assert _one(rep, "coulomb_friction", "crank")["torque_nm"] == pytest.approx(expected, rel=0.05)
+        assert "viscous_friction" not in names, rep["effects"]
+        assert any("look-alike of coulomb_friction" in line for line in rep["why"]), rep["why"]
+    else:
+        expected = 0.006 + 0.125 * w.sum() / (w ** 2).sum()
+        assert _one(rep, "viscous_friction", "crank")["coefficient_nms_rad"] == pytest.approx(expected, rel=0.05)
+        assert any("look-alike of viscous_friction" in line for line in rep["why"]), rep["why"]
 
 
 @pytest.mark.parametrize("name", ["gain_drift"])
