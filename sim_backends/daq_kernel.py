@@ -11,8 +11,9 @@ noise drawn by the caller. Linear maps commute with the interpolation, so this e
 rounding (the 6 x 6 sums are in another order: ~1e-15 relative).
 
 Samples averaged over their periods (:func:`mean_samples`) are instead the mean of that interpolant over the
-window ``[s - dts/2, s + dts/2]``, summed as ``sim_backends.daq_sim.window_means`` sums it (the same operations
-in the same order, on the same volts-space rows: equal to it bit for bit, to the 6 x 6 sums' rounding).
+window ``[s - dts/2, s + dts/2]``: the integral ``sim_backends.daq_sim.window_means`` takes, on the same
+volts-space rows, summed per window in time order (``window_means`` arranges the same trapezoids for few numpy
+calls: the two agree to rounding, ~1e-15 relative).
 
 Between pulls the rows still needed are kept (``state``): at their instants only the last row (every sample not
 generated yet lies after it: a pull generates every sample whose physics time its rows cover); averaged, the
@@ -133,8 +134,7 @@ def interp_samples(u, n0, period, j0, n, dts, delay, const_v, noise, noise_pos, 
 @kernel
 def _value_at(tt, uu, r, last, x, out):
     """``out`` (6,) = the interpolant of rows (``tt``, ``uu``) at ``x``, ``r`` the row at or before ``x`` (0 before
-    the first row): that row's value before the first row or from the last row on, else the chord (as
-    ``window_means``' ``at``)."""
+    the first row): that row's value before the first row or from the last row on, else the chord."""
     if r == last or x < tt[0]:
         for c in range(6):
             out[c] = uu[r, c]
@@ -151,9 +151,9 @@ def mean_samples(u, n0, period, j0, n, dts, delay, const_v, noise, noise_pos, st
     """Samples ``j0 .. j0+n-1`` (6, n), each the mean over ``[s - dts/2, s + dts/2]`` (``s = j dts - delay``) of
     the linear interpolant of the rows kept in ``state`` followed by the volts-space rows ``u`` (m, 6) at steps
     ``n0 .. n0+m-1`` (times ``step * period`` [ns]); the first row's value before it, the last row's from it
-    on. Summed as ``sim_backends.daq_sim.window_means``: the part before the first row, the trapezoid from the
-    window's start to the next row (or to its end, within one interval), those of the whole intervals inside,
-    the one from the last row inside to the end; divided by ``dts``. Then ``+ const_v`` (6,) and
+    on (``sim_backends.daq_sim.window_means``'s integral, summed in time order): the part before the first row,
+    the trapezoid from the window's start to the next row (or to its end, within one interval), those of the
+    whole intervals inside, the one from the last row inside to the end; divided by ``dts``. Then ``+ const_v`` (6,) and
     ``+ noise[:, noise_pos + i]`` for sample i (no noise when ``noise`` has no column). ``state`` (of
     :func:`state_rows` rows, see :func:`new_state`) becomes the rows from the one at or before the next sample's
     window start on."""

@@ -88,44 +88,54 @@ def realistic_offsets_v(seed: int, sigma_v: float = 0.01) -> tuple[float, ...]:
 
 def window_means(tw: np.ndarray, UT: np.ndarray, s: np.ndarray, width: float) -> np.ndarray:
     """(6, n): the mean over ``[s - width / 2, s + width / 2]`` of the linear interpolant of the columns of
-    ``UT`` (6, rows) at the times ``tw`` (increasing; the first column's value before ``tw[0]``; every window
-    ends at or before ``tw[-1]``), exact for a piecewise linear function: the trapezoid from the window's start
-    to the next row, those of the whole row intervals inside, the one from the last row inside to the window's
-    end. Each window's sum uses only its own rows, in time order (the same value however the rows came in)."""
-    a, b = s - 0.5 * width, s + 0.5 * width
-    last = tw.size - 1
+    ``UT`` (6, rows) at the times ``tw`` (increasing, at least two rows; the first column's value before
+    ``tw[0]``; every window ends at or before ``tw[-1]``), exact for a piecewise linear function.
 
-    def at(x):
-        """(row at or before x, the interpolant at x); before the first row: row 0, its value."""
-        hi = np.minimum(tw.searchsorted(x, "right"), last)
-        lo = np.maximum(hi - 1, 0)
-        t_lo = tw.take(lo)
-        den = tw.take(hi) - t_lo
-        den[hi == lo] = 1.0
-        frac = np.clip((x - t_lo) / den, 0.0, 1.0)
-        u_lo = UT.take(lo, axis=1)
-        return lo, u_lo + (UT.take(hi, axis=1) - u_lo) * frac
-
-    ia, ua = at(a)
-    ib, ub = at(b)
-    ta = np.maximum(a, tw[0])  # before the first row the value is constant: its part is (tw[0] - a) u0
-    out = (ta - a) * ua
-    single = ia == ib  # the window within one row interval (or before the first row)
-    # from the window's start to the next row (or to its end, within one interval)
-    t_next = np.where(single, b, tw.take(np.minimum(ia + 1, last)))
-    u_next = np.where(single, ub, UT.take(np.minimum(ia + 1, last), axis=1))
-    out += (t_next - ta) * 0.5 * (ua + u_next)
-    # the whole intervals inside, then from the last row inside to the window's end
-    n_in = np.where(single, 0, ib - ia - 1)
-    for k in range(int(n_in.max()) if n_in.size else 0):
-        m = n_in > k
-        j = np.where(m, ia + 1 + k, 0)
-        seg = (tw.take(j + 1) - tw.take(j)) * 0.5 * (UT.take(j, axis=1) + UT.take(j + 1, axis=1))
-        out += np.where(m, seg, 0.0)
-    tail = ~single
-    t_b0 = tw.take(ib)
-    out += np.where(tail, (b - t_b0) * 0.5 * (UT.take(ib, axis=1) + ub), 0.0)
-    return out / width
+    With ``ra``, ``rb`` the rows at or before the window's start ``a`` and end ``b`` (row 0 before the first
+    row) and ``P(r, x) = (x - t_r) (U_r + U(x)) / 2`` the integral from row ``r`` to ``x`` within its interval,
+    the window's integral is the whole row intervals ``ra .. rb - 1`` (trapezoids, summed in time order) plus
+    ``P(rb, b)`` minus ``P(ra, a)`` (before the first row ``U(a) = U_0`` and ``a - t_0 < 0``: the constant part
+    comes out of the same formula). Each window's sum uses only its own rows: the same value however the rows
+    came in. A window shorter than a row period spans at most one whole interval, the one after ``ra``, whose
+    trapezoid comes from the values already taken at the ends; longer windows sum the intervals' table."""
+    hw = 0.5 * width
+    x = (s[:, None] + np.array((-hw, hw))).ravel()  # the windows' ends, interleaved: a0, b0, a1, b1, ...
+    hi = tw.searchsorted(x, "right")  # the row after each end
+    before = x[0] < tw[0]  # windows starting before the first row (the first pull, with a DAQ delay)
+    if before:
+        np.maximum(hi, 1, out=hi)
+    if x[-1] >= tw[-1]:  # an end on the last row: the interval before it
+        np.minimum(hi, tw.size - 1, out=hi)
+    lo = hi - 1  # the row at or before each end
+    t_lo = tw.take(lo)
+    d = x - t_lo
+    den = tw.take(hi)
+    den -= t_lo
+    frac = d / den
+    if before:
+        np.maximum(frac, 0.0, out=frac)  # before the first row: its value
+    u_lo = UT.take(lo, axis=1)
+    u = UT.take(hi, axis=1)
+    ra, rb = lo[0::2], lo[1::2]
+    n_in = rb - ra  # whole row intervals inside each window
+    if n_in.max() <= 1:
+        # twice the trapezoid of the interval after ra (the table's value: the same operations)
+        out = u_lo[:, 0::2] + u[:, 0::2]
+        out *= den[0::2]
+        out *= n_in
+    else:
+        seg = (tw[1:] - tw[:-1]) * (UT[:, 1:] + UT[:, :-1])  # twice each row interval's integral
+        out = np.add.reduceat(seg, lo, axis=1)[:, 0::2]  # intervals ra .. rb - 1 (one too many where ra == rb)
+        out *= n_in > 0
+    u -= u_lo
+    u *= frac
+    u += u_lo  # the interpolant at each end
+    u += u_lo
+    u *= d  # 2 P(row at or before the end, the end)
+    out += u[:, 1::2]
+    out -= u[:, 0::2]
+    out *= 0.5 / width
+    return out
 
 
 class _SampleBuffer:
