@@ -36,8 +36,9 @@ from drivers.fsm.daq_socket import encode_block
 from sim_backends.jit import jit_wanted
 
 MAX_RATE_HZ = 41667.0
-NOISE_BLOCK = 4096
-"""Samples of noise drawn at a time (``SimDaqSource._noise``)."""
+NOISE_BLOCK = 512
+"""Samples of noise drawn at a time (``SimDaqSource._noise``): a draw costs ~60 ns per sample (six normals), so
+the pull that draws the next block takes ~30 us longer (on a wall clock it may be the read's own pull)."""
 LAZY_PULL_MAX_ROWS = 4000
 """``available()`` on a virtual clock counts up to this many new plant rows (1 s at 4 kHz) without pulling them."""
 
