@@ -90,15 +90,17 @@ def realistic_offsets_v(seed: int, sigma_v: float = 0.01) -> tuple[float, ...]:
 def window_means(tw: np.ndarray, UT: np.ndarray, s: np.ndarray, width: float) -> np.ndarray:
     """(6, n): the mean over ``[s - width / 2, s + width / 2]`` of the linear interpolant of the columns of
     ``UT`` (6, rows) at the times ``tw`` (increasing, at least two rows; the first column's value before
-    ``tw[0]``; every window ends at or before ``tw[-1]``), exact for a piecewise linear function.
+    ``tw[0]``; every window ends at or before ``tw[-1]``), ``s`` increasing; exact for a piecewise linear
+    function.
 
     With ``ra``, ``rb`` the rows at or before the window's start ``a`` and end ``b`` (row 0 before the first
     row) and ``P(r, x) = (x - t_r) (U_r + U(x)) / 2`` the integral from row ``r`` to ``x`` within its interval,
-    the window's integral is the whole row intervals ``ra .. rb - 1`` (trapezoids, summed in time order) plus
+    the window's integral is the whole row intervals ``ra .. rb - 1`` (their trapezoids, summed per window) plus
     ``P(rb, b)`` minus ``P(ra, a)`` (before the first row ``U(a) = U_0`` and ``a - t_0 < 0``: the constant part
     comes out of the same formula). Each window's sum uses only its own rows: the same value however the rows
-    came in. A window shorter than a row period spans at most one whole interval, the one after ``ra``, whose
-    trapezoid comes from the values already taken at the ends; longer windows sum the intervals' table."""
+    came in. Where no window spans more than one whole interval (windows no longer than a row period), that
+    interval (the one after ``ra``) comes from the values already taken at the ends; else from a table of the
+    intervals' trapezoids."""
     hw = 0.5 * width
     x = (s[:, None] + np.array((-hw, hw))).ravel()  # the windows' ends, interleaved: a0, b0, a1, b1, ...
     hi = tw.searchsorted(x, "right")  # the row after each end
@@ -120,7 +122,8 @@ def window_means(tw: np.ndarray, UT: np.ndarray, s: np.ndarray, width: float) ->
     ra, rb = lo[0::2], lo[1::2]
     n_in = rb - ra  # whole row intervals inside each window
     if n_in.max() <= 1:
-        # twice the trapezoid of the interval after ra (the table's value: the same operations)
+        # twice the trapezoid of the interval after ra: the operations of its entry in the table below, so a
+        # window gets the same value from either branch
         out = u_lo[:, 0::2] + u[:, 0::2]
         out *= den[0::2]
         out *= n_in
