@@ -247,6 +247,9 @@ class SimDaqSource(DaqSourceBase):
         self._kernel = None
         self._direct_max = 0  # see read_available
         self._direct: DaqBlock | None = None
+        self.wake_ns: int | None = None
+        """On a wall clock, the host time a blocking read waits for, until it has its block (None when no read
+        waits): the rig's ticker does not convert rows for the sources then (``SimulatedRig._prefetch_daq``)."""
 
     # ------------------------------------------------------------------ fault injection
     def inject_overrun(self, lost_samples: int = 1000) -> None:
@@ -524,10 +527,15 @@ class SimDaqSource(DaqSourceBase):
             self.clock.sleep(timeout_s)
             self._catch_up(self.clock.now_ns())
             raise DaqTimeout(f"simulated DAQ: {n} samples not acquired within {timeout_s} s")
-        self.clock.sleep_until_ns(t_need)
-        self._catch_up(t_need)
-        self._check_lost()
-        block = self._chunks.pop(n)
+        if not self.clock.virtual:
+            self.wake_ns = t_need
+        try:
+            self.clock.sleep_until_ns(t_need)
+            self._catch_up(t_need)
+            self._check_lost()
+            block = self._chunks.pop(n)
+        finally:
+            self.wake_ns = None
         if block is None:  # cannot happen unless the plant was not advanced (e.g. closed rig)
             raise DaqTimeout(f"simulated DAQ: {n} samples not available (simulation not advancing)")
         self._last_end = block.end_index

@@ -36,6 +36,8 @@ DAQ_PREFETCH_S = 0.005
 """Wall-clock modes: how often the ticker turns new plant rows into DAQ samples (see ``_prefetch_daq``)."""
 DAQ_PREFETCH_MAX_S = 10.0
 """Unread samples (in seconds of acquisition) above which a DAQ source is no longer prefetched."""
+DAQ_PREFETCH_GUARD_S = 0.001
+"""No prefetch while a blocking DAQ read wakes within this or is still reading (see ``_prefetch_daq``)."""
 
 
 @dataclass
@@ -267,8 +269,18 @@ class SimulatedRig:
         returns (and the simulation is back at real time) within a fraction of a millisecond instead of after
         converting the whole block. A source holding more than ``DAQ_PREFETCH_MAX_S`` of unread samples (its
         reader reads rarely or not at all) is left to its own read path, so its overrun accounting (the plant
-        history keeps 60 s) is unchanged."""
-        for src in list(self.daq_sources):
+        history keeps 60 s) is unchanged. Nothing is converted while a blocking read of one of them wakes within
+        ``DAQ_PREFETCH_GUARD_S`` or is still reading (its ``wake_ns``): the conversion would hold the interpreter
+        just when that read needs it (the read then waits for this thread, and on a busy machine for a core to
+        run it on); the read converts those rows itself."""
+        sources = list(self.daq_sources)
+        now = self.clock.now_ns()
+        guard_ns = DAQ_PREFETCH_GUARD_S * 1e9
+        for src in sources:
+            wake = getattr(src, "wake_ns", None)
+            if wake is not None and now >= wake - guard_ns:
+                return
+        for src in sources:
             if not src.started or not getattr(src, "prefetchable", False) or id(src) in self._no_prefetch:
                 continue
             try:

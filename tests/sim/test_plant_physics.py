@@ -16,12 +16,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.clock import VirtualClock
+from drivers.clock import RealClock, VirtualClock
 from rig.model import RigModel, default_params
 from sim_backends.coupled import CoupledPlant, PlantTables, StateHistory
 from sim_backends.daq_sim import DaqSimConfig
 from sim_backends.runtime import SimRuntime
-from sim_backends.simrig import SimRigConfig, SimulatedRig
+from sim_backends.simrig import DAQ_PREFETCH_GUARD_S, SimRigConfig, SimulatedRig
 from sim_backends.whistle.config import WhistleConfig
 
 DT = 2.5e-4
@@ -309,3 +309,54 @@ def test_daq_prefetch_by_the_ticker_gives_the_same_samples():
         assert a.first_index == b.first_index and a.t0_ns == b.t0_ns
         assert a.volts.shape == b.volts.shape == (6, 250)
         assert np.max(np.abs(a.volts - b.volts)) < 1e-12  # volts of O(1): last-bit differences only
+
+
+def test_no_daq_prefetch_while_a_blocking_read_wakes_or_reads():
+    """A blocking read on a wall clock publishes the time it waits for (``wake_ns``) until it has its block; the
+    ticker's prefetch converts nothing from ``DAQ_PREFETCH_GUARD_S`` before that time until the read is done
+    (it would hold the interpreter just when the read needs it), and converts again afterwards."""
+
+    class SpyClock(RealClock):
+        src = None
+        seen: list = []
+
+        def sleep_until_ns(self, t_ns):
+            if self.src is not None:
+                self.seen.append((self.src.wake_ns, t_ns))
+            super().sleep_until_ns(t_ns)
+
+    cfg = SimRigConfig(plant="coupled", model=MODEL_UP, daq=DaqSimConfig(rate_hz=5000))
+    clock = SpyClock()
+    rig = SimulatedRig.in_process(cfg, clock=clock)
+    try:
+        src = rig.daq_source()
+        src.start()
+        clock.src = src
+        block = src.read_block(50, timeout_s=1.0)
+        assert clock.seen and all(wake == t for wake, t in clock.seen)  # published while it waited
+        assert src.wake_ns is None and block.n == 50  # and withdrawn once it had its block
+    finally:
+        rig.close()
+
+    rig = SimulatedRig.in_process(cfg, clock=VirtualClock())
+    src = rig.daq_source()
+    src.start()
+    src.read_block(50)
+    assert src.wake_ns is None  # a virtual clock has no ticker: nothing to publish
+    calls = []
+    src.available = lambda: calls.append(1) or 0
+
+    def prefetches(wake_in_ns):
+        src.wake_ns = None if wake_in_ns is None else rig.clock.now_ns() + wake_in_ns
+        n = len(calls)
+        rig._prefetch_daq()
+        src.wake_ns = None
+        return len(calls) > n
+
+    guard_ns = int(DAQ_PREFETCH_GUARD_S * 1e9)
+    assert prefetches(None)
+    assert prefetches(2 * guard_ns)
+    assert not prefetches(guard_ns // 2)
+    assert not prefetches(-1)  # woken, still reading
+    assert prefetches(None)
+    rig.close()
