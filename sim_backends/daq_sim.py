@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import socket
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Callable
@@ -41,6 +42,12 @@ NOISE_BLOCK = 512
 the pull that draws the next block takes ~30 us longer (on a wall clock it may be the read's own pull)."""
 LAZY_PULL_MAX_ROWS = 4000
 """``available()`` on a virtual clock counts up to this many new plant rows (1 s at 4 kHz) without pulling them."""
+READ_EARLY_S = 0.0004
+"""A blocking read on a wall clock wakes this long before its block is due, converts the rows so far, then
+polls the clock until the block is due (yielding the interpreter at each look), and converts the rest: a sleep
+overshoots by ~0.1 ms, and code run right after one runs several times slower than warm (cold caches, a core
+coming out of idle): a read that slept until the block was due returned a few tenths of a ms after it without
+numba, most of it its own conversion."""
 
 
 @dataclass
@@ -527,9 +534,16 @@ class SimDaqSource(DaqSourceBase):
             self.clock.sleep(timeout_s)
             self._catch_up(self.clock.now_ns())
             raise DaqTimeout(f"simulated DAQ: {n} samples not acquired within {timeout_s} s")
-        if not self.clock.virtual:
+        wall = not self.clock.virtual
+        if wall:
             self.wake_ns = t_need
         try:
+            early = t_need - int(READ_EARLY_S * 1e9)
+            if wall and READ_EARLY_S > 0 and now < early:  # see READ_EARLY_S
+                self.clock.sleep_until_ns(early)
+                self._catch_up(self.clock.now_ns())
+                while self.clock.now_ns() < t_need:
+                    time.sleep(0)
             self.clock.sleep_until_ns(t_need)
             self._catch_up(t_need)
             self._check_lost()

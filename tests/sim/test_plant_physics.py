@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from drivers.clock import RealClock, VirtualClock
 from rig.model import RigModel, default_params
 from sim_backends.coupled import CoupledPlant, PlantTables, StateHistory
-from sim_backends.daq_sim import DaqSimConfig
+from sim_backends.daq_sim import READ_EARLY_S, DaqSimConfig
 from sim_backends.runtime import SimRuntime
 from sim_backends.simrig import DAQ_PREFETCH_GUARD_S, SimRigConfig, SimulatedRig
 from sim_backends.whistle.config import WhistleConfig
@@ -312,7 +312,7 @@ def test_daq_prefetch_by_the_ticker_gives_the_same_samples():
 
 
 def test_no_daq_prefetch_while_a_blocking_read_wakes_or_reads():
-    """A blocking read on a wall clock publishes the time it waits for (``wake_ns``) until it has its block; the
+    """A blocking read on a wall clock publishes the time its block is due (``wake_ns``) until it has it; the
     ticker's prefetch converts nothing from ``DAQ_PREFETCH_GUARD_S`` before that time until the read is done
     (it would hold the interpreter just when the read needs it), and converts again afterwards."""
 
@@ -332,9 +332,12 @@ def test_no_daq_prefetch_while_a_blocking_read_wakes_or_reads():
         src = rig.daq_source()
         src.start()
         clock.src = src
-        block = src.read_block(50, timeout_s=1.0)
-        assert clock.seen and all(wake == t for wake, t in clock.seen)  # published while it waited
-        assert src.wake_ns is None and block.n == 50  # and withdrawn once it had its block
+        block = src.read_block(250, timeout_s=1.0)
+        # published while it waited: it woke READ_EARLY_S before the block was due (converted the rows so far),
+        # then waited for the block's time
+        (w1, t1), (w2, t2) = clock.seen
+        assert w1 == w2 == t2 and t1 == t2 - int(READ_EARLY_S * 1e9)
+        assert src.wake_ns is None and block.n == 250  # and withdrawn once it had its block
     finally:
         rig.close()
 
