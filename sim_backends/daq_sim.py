@@ -46,7 +46,7 @@ READ_EARLY_S = 0.0004
 """A blocking read on a wall clock wakes this long before its block is due, converts the rows so far, then
 polls the clock until the block is due (yielding the interpreter at each look), and converts the rest: a sleep
 overshoots by ~0.1 ms, and code run right after one runs several times slower than warm (cold caches, a core
-coming out of idle): a read that slept until the block was due returned a few tenths of a ms after it without
+coming out of idle): a read that sleeps until the block is due returns a few tenths of a ms after it without
 numba, most of it its own conversion."""
 
 
