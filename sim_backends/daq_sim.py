@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import socket
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Callable
@@ -36,10 +37,17 @@ from drivers.fsm.daq_socket import encode_block
 from sim_backends.jit import jit_wanted
 
 MAX_RATE_HZ = 41667.0
-NOISE_BLOCK = 4096
-"""Samples of noise drawn at a time (``SimDaqSource._noise``)."""
+NOISE_BLOCK = 512
+"""Samples of noise drawn at a time (``SimDaqSource._noise``): a draw costs ~60 ns per sample (six normals), so
+the pull that draws the next block takes ~30 us longer (on a wall clock it may be the read's own pull)."""
 LAZY_PULL_MAX_ROWS = 4000
 """``available()`` on a virtual clock counts up to this many new plant rows (1 s at 4 kHz) without pulling them."""
+READ_EARLY_S = 0.0004
+"""A blocking read on a wall clock wakes this long before its block is due, converts the rows so far, then
+polls the clock until the block is due (yielding the interpreter at each look), and converts the rest: a sleep
+overshoots by ~0.1 ms, and code run right after one runs several times slower than warm (cold caches, a core
+coming out of idle): a read that sleeps until the block is due returns a few tenths of a ms after it without
+numba, most of it its own conversion."""
 
 
 @dataclass
@@ -88,44 +96,57 @@ def realistic_offsets_v(seed: int, sigma_v: float = 0.01) -> tuple[float, ...]:
 
 def window_means(tw: np.ndarray, UT: np.ndarray, s: np.ndarray, width: float) -> np.ndarray:
     """(6, n): the mean over ``[s - width / 2, s + width / 2]`` of the linear interpolant of the columns of
-    ``UT`` (6, rows) at the times ``tw`` (increasing; the first column's value before ``tw[0]``; every window
-    ends at or before ``tw[-1]``), exact for a piecewise linear function: the trapezoid from the window's start
-    to the next row, those of the whole row intervals inside, the one from the last row inside to the window's
-    end. Each window's sum uses only its own rows, in time order (the same value however the rows came in)."""
-    a, b = s - 0.5 * width, s + 0.5 * width
-    last = tw.size - 1
+    ``UT`` (6, rows) at the times ``tw`` (increasing, at least two rows; the first column's value before
+    ``tw[0]``; every window ends at or before ``tw[-1]``), ``s`` increasing; exact for a piecewise linear
+    function.
 
-    def at(x):
-        """(row at or before x, the interpolant at x); before the first row: row 0, its value."""
-        hi = np.minimum(tw.searchsorted(x, "right"), last)
-        lo = np.maximum(hi - 1, 0)
-        t_lo = tw.take(lo)
-        den = tw.take(hi) - t_lo
-        den[hi == lo] = 1.0
-        frac = np.clip((x - t_lo) / den, 0.0, 1.0)
-        u_lo = UT.take(lo, axis=1)
-        return lo, u_lo + (UT.take(hi, axis=1) - u_lo) * frac
-
-    ia, ua = at(a)
-    ib, ub = at(b)
-    ta = np.maximum(a, tw[0])  # before the first row the value is constant: its part is (tw[0] - a) u0
-    out = (ta - a) * ua
-    single = ia == ib  # the window within one row interval (or before the first row)
-    # from the window's start to the next row (or to its end, within one interval)
-    t_next = np.where(single, b, tw.take(np.minimum(ia + 1, last)))
-    u_next = np.where(single, ub, UT.take(np.minimum(ia + 1, last), axis=1))
-    out += (t_next - ta) * 0.5 * (ua + u_next)
-    # the whole intervals inside, then from the last row inside to the window's end
-    n_in = np.where(single, 0, ib - ia - 1)
-    for k in range(int(n_in.max()) if n_in.size else 0):
-        m = n_in > k
-        j = np.where(m, ia + 1 + k, 0)
-        seg = (tw.take(j + 1) - tw.take(j)) * 0.5 * (UT.take(j, axis=1) + UT.take(j + 1, axis=1))
-        out += np.where(m, seg, 0.0)
-    tail = ~single
-    t_b0 = tw.take(ib)
-    out += np.where(tail, (b - t_b0) * 0.5 * (UT.take(ib, axis=1) + ub), 0.0)
-    return out / width
+    With ``ra``, ``rb`` the rows at or before the window's start ``a`` and end ``b`` (row 0 before the first
+    row) and ``P(r, x) = (x - t_r) (U_r + U(x)) / 2`` the integral from row ``r`` to ``x`` within its interval,
+    the window's integral is the whole row intervals ``ra .. rb - 1`` (their trapezoids, summed per window) plus
+    ``P(rb, b)`` minus ``P(ra, a)`` (before the first row ``U(a) = U_0`` and ``a - t_0 < 0``: the constant part
+    comes out of the same formula). Each window's sum uses only its own rows: the same value however the rows
+    came in. Where no window spans more than one whole interval (windows no longer than a row period), that
+    interval (the one after ``ra``) comes from the values already taken at the ends; else from a table of the
+    intervals' trapezoids."""
+    hw = 0.5 * width
+    x = (s[:, None] + np.array((-hw, hw))).ravel()  # the windows' ends, interleaved: a0, b0, a1, b1, ...
+    hi = tw.searchsorted(x, "right")  # the row after each end
+    before = x[0] < tw[0]  # windows starting before the first row (the first pull, with a DAQ delay)
+    if before:
+        np.maximum(hi, 1, out=hi)
+    if x[-1] >= tw[-1]:  # an end on the last row: the interval before it
+        np.minimum(hi, tw.size - 1, out=hi)
+    lo = hi - 1  # the row at or before each end
+    t_lo = tw.take(lo)
+    d = x - t_lo
+    den = tw.take(hi)
+    den -= t_lo
+    frac = d / den
+    if before:
+        np.maximum(frac, 0.0, out=frac)  # before the first row: its value
+    u_lo = UT.take(lo, axis=1)
+    u = UT.take(hi, axis=1)
+    ra, rb = lo[0::2], lo[1::2]
+    n_in = rb - ra  # whole row intervals inside each window
+    if n_in.max() <= 1:
+        # twice the trapezoid of the interval after ra: the operations of its entry in the table below, so a
+        # window gets the same value from either branch
+        out = u_lo[:, 0::2] + u[:, 0::2]
+        out *= den[0::2]
+        out *= n_in
+    else:
+        seg = (tw[1:] - tw[:-1]) * (UT[:, 1:] + UT[:, :-1])  # twice each row interval's integral
+        out = np.add.reduceat(seg, lo, axis=1)[:, 0::2]  # intervals ra .. rb - 1 (one too many where ra == rb)
+        out *= n_in > 0
+    u -= u_lo
+    u *= frac
+    u += u_lo  # the interpolant at each end
+    u += u_lo
+    u *= d  # 2 P(row at or before the end, the end)
+    out += u[:, 1::2]
+    out -= u[:, 0::2]
+    out *= 0.5 / width
+    return out
 
 
 class _SampleBuffer:
@@ -233,6 +254,9 @@ class SimDaqSource(DaqSourceBase):
         self._kernel = None
         self._direct_max = 0  # see read_available
         self._direct: DaqBlock | None = None
+        self.wake_ns: int | None = None
+        """On a wall clock, the host time a blocking read waits for, until it has its block (None when no read
+        waits): the rig's ticker does not convert rows for the sources then (``SimulatedRig._prefetch_daq``)."""
 
     # ------------------------------------------------------------------ fault injection
     def inject_overrun(self, lost_samples: int = 1000) -> None:
@@ -510,10 +534,22 @@ class SimDaqSource(DaqSourceBase):
             self.clock.sleep(timeout_s)
             self._catch_up(self.clock.now_ns())
             raise DaqTimeout(f"simulated DAQ: {n} samples not acquired within {timeout_s} s")
-        self.clock.sleep_until_ns(t_need)
-        self._catch_up(t_need)
-        self._check_lost()
-        block = self._chunks.pop(n)
+        wall = not self.clock.virtual
+        if wall:
+            self.wake_ns = t_need
+        try:
+            early = t_need - int(READ_EARLY_S * 1e9)
+            if wall and READ_EARLY_S > 0 and now < early:  # see READ_EARLY_S
+                self.clock.sleep_until_ns(early)
+                self._catch_up(self.clock.now_ns())
+                while self.clock.now_ns() < t_need:
+                    time.sleep(0)
+            self.clock.sleep_until_ns(t_need)
+            self._catch_up(t_need)
+            self._check_lost()
+            block = self._chunks.pop(n)
+        finally:
+            self.wake_ns = None
         if block is None:  # cannot happen unless the plant was not advanced (e.g. closed rig)
             raise DaqTimeout(f"simulated DAQ: {n} samples not available (simulation not advancing)")
         self._last_end = block.end_index
