@@ -4,12 +4,10 @@ Identification on measured data (the inverse-dynamic identification of Gautier a
 axis this way, and so does everything here:
 
 1. **Position**: a zero-phase low-pass (Butterworth, order 4, run forward and backward) at a cut-off of
-   ``CUTOFF_FACTOR`` (5) x the closed-loop bandwidth of the position loop; velocity and acceleration are the
-   five-point central differences of the filtered position (:func:`differentiate`: fourth-order accurate, the
-   acceleration's gain is ``1 - (w dt)^4 / 90``, 0.4 % low at a quarter of Nyquist, where the three-point second
-   difference loses ``(w dt)^2 / 12``, 5 %). The cut-off sits well above the loop's band, so the filter does not
-   bias the acceleration in the band the fit uses, and well below the band where encoder quantisation dominates
-   the second derivative.
+   ``CUTOFF_FACTOR`` (5) x the closed-loop bandwidth of the position loop; velocity and acceleration are central
+   differences of the filtered position (``v_k = (x_k+1 - x_k-1) / 2 dt``, ``a_k = (x_k+1 - 2 x_k + x_k-1) / dt^2``).
+   The cut-off sits well above the loop's band, so the filter does not bias the acceleration in the band the
+   fit uses, and well below the band where encoder quantisation dominates the second difference.
 2. **Parallel decimation**: the measured force (torque, current) and every regressor column pass through the
    same anti-alias filter and decimation, ``scipy.signal.decimate`` (Chebyshev I order 8 at 0.8 x the new
    Nyquist frequency, zero-phase), in stages of at most 10. Filtering is linear, so ``Y = W theta`` holds for
@@ -137,7 +135,7 @@ class SignalPath:
                 q = max(1, min(q, n // MIN_DECIMATED_SAMPLES))
         else:
             q = int(decimation)
-        edge = STENCIL // 2                # the differentiator's one-sided ends
+        edge = 2
         if fc_eff is not None:
             edge += int(math.ceil(BUTTER_TAIL_PERIODS * fs_hz / fc_eff))
         acc = 1
@@ -148,15 +146,15 @@ class SignalPath:
 
     # ---------------------------------------------------------------------------------------------- position
     def derivatives(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(filtered x, velocity, acceleration) along axis 0 (:func:`differentiate`; its end samples lie in the
-        dropped edge)."""
+        """(filtered x, velocity, acceleration) along axis 0; the first and last sample repeat their neighbour's
+        differences (they lie in the dropped edge)."""
         x = np.asarray(x, dtype=float)
         if self.cutoff_hz is not None:
             sos = signal.butter(FILTER_ORDER, self.cutoff_hz, fs=self.fs_hz, output="sos")
             xf = signal.sosfiltfilt(sos, x, axis=0)
         else:
             xf = x.copy()
-        return (xf, *differentiate(xf, 1.0 / self.fs_hz))
+        return (xf, *central_differences(xf, 1.0 / self.fs_hz))
 
     # ---------------------------------------------------------------------------------------------- columns
     def decimate(self, X: np.ndarray) -> np.ndarray:
@@ -198,34 +196,14 @@ class SignalPath:
                                "rate_hz": self.fs_hz / self.factor, "edge_samples_dropped": self.edge}}
 
 
-#: samples of the differentiating stencil (:func:`differentiate`)
-STENCIL = 5
-
-
-def differentiate(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(velocity, acceleration) along axis 0 by five-point central differences,
-    ``v_k = (x_k-2 - 8 x_k-1 + 8 x_k+1 - x_k+2) / 12 dt``, ``a_k = (-x_k-2 + 16 x_k-1 - 30 x_k + 16 x_k+1 - x_k+2)
-    / 12 dt^2``. The stencil is scipy's Savitzky-Golay derivative with a window of 5 and polynomial order 4 (the
-    degree-4 polynomial through the five samples is their interpolant, so the filter smooths nothing and is the
-    central stencil exactly); its ``interp`` mode differentiates the polynomial through the first and last five
-    samples at the two samples of either end. Where no position filter runs (a cut-off above
-    ``MAX_CUTOFF_FRACTION`` of Nyquist, rig recordings on the telemetry grid) the three-point second difference
-    would lose ``(w dt)^2 / 12`` of the acceleration's harmonics (2 % at 14 Hz on a 169 Hz grid), which a fit
-    takes up in look-alike columns; the five-point stencil loses ``(w dt)^4 / 90`` (0.08 % there). It passes
-    white noise (the PX time-stamp jitter on an unfiltered grid) at 1.28 x the three-point second difference's
-    RMS. A smoothing Savitzky-Golay derivative (window 9, order 6: 0.05 % low at 14 Hz, 2.7 % at 28 Hz, 0.5 x
-    the three-point noise) leaves ~20 % smaller wrench residuals on the simulated suite, but 25-50 % larger fz
-    residuals on three of the five recordings whose wrench lags (20-40 ms; the delay's column needs the content
-    it lowers); the interpolating stencil lowers nothing. Fewer than five samples: three-point central
-    differences, ends copied from their neighbours."""
+def central_differences(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(velocity, acceleration) by three-point central differences along axis 0 (ends copied from their
+    neighbours). A harmonic of ``w`` keeps ``sin(w dt) / (w dt)`` of its velocity and
+    ``(sin(w dt / 2) / (w dt / 2))^2 = 1 - (w dt)^2 / 12 + ...`` of its acceleration; where no position filter runs
+    (rig recordings on the telemetry grid) the acceleration of 14 Hz on a 169 Hz grid comes out 2.2 % low."""
     x = np.asarray(x, dtype=float)
-    n = x.shape[0]
-    if n >= STENCIL:
-        v = signal.savgol_filter(x, STENCIL, STENCIL - 1, deriv=1, delta=dt, axis=0, mode="interp")
-        a = signal.savgol_filter(x, STENCIL, STENCIL - 1, deriv=2, delta=dt, axis=0, mode="interp")
-        return v, a
-    if n < 3:
-        raise SignalError(f"need at least 3 samples to differentiate, got {n}")
+    if x.shape[0] < 3:
+        raise SignalError(f"need at least 3 samples to differentiate, got {x.shape[0]}")
     v = np.empty_like(x)
     a = np.empty_like(x)
     v[1:-1] = (x[2:] - x[:-2]) / (2.0 * dt)

@@ -225,10 +225,9 @@ def test_crank_zero_offset_is_not_called_backlash(clean_run):
 
 @pytest.mark.parametrize("step_hz, offset_deg", [(f, 1.5) for f in FREQS_HZ] + [(3.5, 3.0)])
 def test_crank_zero_offset_on_one_step_alone(clean_run, step_hz, offset_deg):
-    """Each step traced alone finds the offset on its crank and none on the other: the acceleration's harmonics
-    (the fourth of 3.5 Hz is 14 Hz, on the unfiltered telemetry grid) are differentiated without the loss the
-    wrench group would take up in the zero-offset columns, and the columns carry the offset's second-order
-    change (tangents alone split 3 deg on the 3.5 Hz step into 3.6 and -0.6 deg on the two cranks)."""
+    """Each step traced alone finds the offset on its crank and none on the other: on one speed the two cranks'
+    offset columns are close, and the columns carry the offset's second-order change, so no linearisation
+    remainder is left for the two-crank variant to take up (3 deg on the 3.5 Hz step is the hardest case)."""
     rep = _trace_with(clean_run, angle=np.array([offset_deg, 0.0]), step_hz=step_hz)
     p = _one(rep, "crank_zero_offset", "fsm")
     assert p["axis"] == 1 and p["offset_deg"] == pytest.approx(offset_deg, abs=0.03), p

@@ -6,7 +6,7 @@
   :mod:`rig.analysis.trace.recordings` turns MCAP recordings into runs.
 
 Every input goes through the processing path of :mod:`rig.analysis.signals` (zero-phase position filter at 5x the
-position loop's bandwidth, five-point central differences, parallel decimation). Both tracers share
+position loop's bandwidth, central differences, parallel decimation). Both tracers share
 :func:`rig.analysis.trace.engine.trace_residual`: candidate libraries (``library``, ``rig_library``,
 ``servo``), held-out selection from cross-product matrices (``gram``, ``select``), decisions (``decide``).
 See docs/residual_tracing.md.

@@ -1,7 +1,7 @@
 """The one-axis tracer: ``G * input = inertia * acceleration + what the axis adds`` (friction, offset, ...).
 
 Processing (:mod:`rig.analysis.signals`): the position is low-passed zero-phase (Butterworth order 4) at 5 x the
-position loop's closed-loop bandwidth and differentiated by five-point central differences; the measured force
+position loop's closed-loop bandwidth and differentiated by central differences; the measured force
 ``Y = G * input`` and every regressor column (the inertia's acceleration and each candidate) are decimated in
 parallel and the filters' edges dropped. Fit rows are the decimated samples where the axis moves (``|v|`` above
 ``MOVING_FRACTION`` of its 95th percentile) or stands still (``|v| <= v_rest``); the samples in between (starting
