@@ -411,19 +411,29 @@ class Transport:
         stats.reads += looks
         stats.bytes_read += len(parser.buf)
         if f.shape is not None:
+            byte = self._byte_ns
+            wire = max(len(f.text), len(parser.buf)) * byte  # the line's bytes each way at the baud: a lower bound
             if wake is not None and looks == 1:
-                # the whole line at the first look: it may have been there for a while; look a byte time earlier
-                # next time (a look that finds a part of the line measures its end exactly)
-                est = wake - f.t_write_ns - self._byte_ns
+                # the whole line at the first look: it may have been there for a while; look earlier next time (a
+                # look that finds a part of the line measures its end exactly): a byte time, or half the look's
+                # excess over the wire's lower bound when that is more, so that a pace far too late comes back
+                # within a few lines rather than a byte time per line
+                ahead = wake - f.t_write_ns
+                est = ahead - max(byte, (ahead - wire) // 2)
                 self._pace[f.shape] = est if est > 0 else 0
             elif looks == 1:
                 # the whole line at the first look with no pace to go by (the host came to it late, e.g. after the
                 # other drive's line failed and was drained): it may have been there for long, so t_done says
-                # nothing; start from the wire's lower bound (the line's bytes each way at the baud), which the
-                # next line's first look then measures from
-                self._pace[f.shape] = max(len(f.text), len(parser.buf)) * self._byte_ns
+                # nothing; start from the wire's lower bound, which the next line's first look then measures from
+                self._pace[f.shape] = wire
             else:
-                self._pace[f.shape] = t_done - f.t_write_ns
+                took = t_done - f.t_write_ns
+                if wake is not None and took > wake - f.t_write_ns + wire:
+                    # longer after the first look than the whole line's bytes at the baud: the host or the drive
+                    # stalled meanwhile (a pause of either's interpreter, a core busy elsewhere), which says nothing
+                    # of the next line; the pace grows by at most that (a first look too early costs a look)
+                    took = wake - f.t_write_ns + wire
+                self._pace[f.shape] = took
         if parser.order_seen is not None and self.error_order is None:
             self.error_order = parser.order_seen
         errors = parser.errors

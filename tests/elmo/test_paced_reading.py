@@ -1,9 +1,10 @@
 """Paced reading: a runner line (``quiet_s`` given) is first looked at as long after its write as the last line of
-the same shape took -- a byte time earlier after a line found whole at that look, so the estimate does not stay
-late -- then its replies are read as they come. Checked on a port whose replies arrive at the baud rate on a
-virtual clock: the same values as unpaced, fewer looks, not late for a reply as long as the last one, late by at
-most its shortfall for a shorter one, the whole of a longer one, garbled replies still reported at once, and a
-line the host came to late does not make the lines after it late."""
+the same shape took -- earlier after a line found whole at that look (a byte time, or half the excess over the
+line's bytes at the baud), so the estimate does not stay late -- then its replies are read as they come. Checked on
+a port whose replies arrive at the baud rate on a virtual clock: the same values as unpaced, fewer looks, not late
+for a reply as long as the last one, late by at most its shortfall for a shorter one, the whole of a longer one,
+garbled replies still reported at once, a line the host came to late or whose replies were held back does not make
+the lines after it late, and a pace far too late comes back within a few lines."""
 
 from __future__ import annotations
 
@@ -131,7 +132,7 @@ def test_a_shorter_reply_is_late_by_at_most_its_shortfall(short_by):
 
 
 def test_the_estimate_comes_back_after_a_run_of_short_replies():
-    """After shorter replies (each found whole at the look, which then moves a byte time earlier), a reply of
+    """After shorter replies (each found whole at the look, which then moves earlier), a reply of
     the old length is read in full, up to its last byte, and the next one of that length is not late."""
     long_ = _line(123456, 4000000, 36000, "0.12345")
     short = _line(123456, 4000000, 36000, "0.1")
@@ -199,3 +200,49 @@ def test_a_line_the_host_came_to_late_does_not_make_the_next_ones_late():
     assert out[0][0] >= 30e6
     assert all(took_ns < 5e6 for took_ns, _ in out[1:]), out
     assert all(0 <= late_ns <= BYTE_NS + 1 for _, late_ns in out[2:]), out
+
+
+class LatencyPort(TimedPort):
+    """A TimedPort whose k-th reply starts ``latencies_ns[k]`` after its line's write (the drive, or the line,
+    holding a reply back: a pause of the simulator's interpreter, a drive busy elsewhere)."""
+
+    def __init__(self, replies: list[bytes], latencies_ns: list[int]) -> None:
+        super().__init__(replies)
+        self.latencies = list(latencies_ns)
+
+    def write(self, data: bytes) -> int:
+        if data != b";":
+            self.latency_ns = self.latencies.pop(0)
+        return super().write(data)
+
+
+def _late_ns(latencies_ns: list[int]) -> list[float]:
+    """Per line: how long after its last byte arrived the line was done."""
+    port = LatencyPort([REPLIES[0]] * len(latencies_ns), latencies_ns)
+    d = ElmoDrive(port=port, name="d", echo=False, timeout_s=0.5, retries=0)
+    late = []
+    for _ in latencies_ns:
+        (r,) = transact_concurrently([(d, TEL)], quiet_s=0.01)
+        late.append(r.t_done_ns - port.last_arrival_ns)
+    return late
+
+
+def test_one_reply_held_back_does_not_make_the_next_lines_late():
+    """One line's replies come 80 ms late (the other side stalled): that line is read when they come, and the
+    lines after it are not first looked at 80 ms after their write -- the pace grows by at most the line's own
+    bytes at the baud -- and from the fifth after it on each is read within a byte time of its last byte."""
+    late = _late_ns([300_000] * 4 + [80_000_000] + [300_000] * 12)
+    assert 0 <= late[4] <= BYTE_NS + 1, late[4]
+    wire_ns = len(REPLIES[0]) * BYTE_NS
+    assert all(0 <= x <= wire_ns for x in late[5:]), late
+    assert all(x <= BYTE_NS + 1 for x in late[9:]), late
+
+
+def test_a_pace_far_too_late_comes_back_within_a_few_lines():
+    """A drive that took 40 ms per line for a while, then answers at once: the lines found whole at their first
+    look move it earlier by half its excess over the wire's bytes (not a byte time per line), so within eight
+    lines each is read within a byte time of its last byte again."""
+    late = _late_ns([40_000_000] * 4 + [300_000] * 14)
+    assert late[4] > 20e6  # the first fast line is looked at about when the slow ones were done
+    assert all(x <= BYTE_NS + 1 for x in late[12:]), late
+    assert sum(late[4:]) < 3 * 40e6, late
