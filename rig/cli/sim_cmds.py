@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import signal
 import sys
@@ -86,6 +87,10 @@ def serve(
     except (TimeoutError, OSError) as exc:
         rig.close()
         fail(f"the simulated rig did not come up: {exc}")
+    # what start-up built (the modules, the compiled kernels, the model: ~140k objects) lives as long as the
+    # process: out of the collector's reach, a full collection takes well under a millisecond instead of ~80 ms,
+    # which would hold every drive's answer that long (the simulation's threads wait for the interpreter)
+    gc.freeze()
     stop = threading.Event()
 
     def _on_signal(signum, frame):  # noqa: ARG001
