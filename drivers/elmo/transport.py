@@ -241,6 +241,7 @@ class Transport:
         self._closed = False
         self._raw_got = b""  # the bytes of the last _raw_exchange
         self._pace: dict[str, int] = {}  # paced reading: line shape -> when (ns after the write) to look first
+        self._whole: set[str] = set()  # paced reading: the shapes whose last line was whole at its first look
         # line text -> (bytes, shape, value keys, per reply: may it be text, the commands as bytes and as text,
         # per command: an assignment or action)
         self._lines: dict[str, tuple] = {}
@@ -415,18 +416,28 @@ class Transport:
             wire = max(len(f.text), len(parser.buf)) * byte  # the line's bytes each way at the baud: a lower bound
             if wake is not None and looks == 1:
                 # the whole line at the first look: it may have been there for a while; look earlier next time (a
-                # look that finds a part of the line measures its end exactly): a byte time, or half the look's
-                # excess over the wire's lower bound when that is more, so that a pace far too late comes back
-                # within a few lines rather than a byte time per line
+                # look that finds a part of the line measures its end exactly): a byte time, and when the line
+                # before was whole at its first look too, half the look's excess over the wire's lower bound if
+                # that is more, so that a pace far too late comes back within a few lines, not a byte time a line
                 ahead = wake - f.t_write_ns
-                est = ahead - max(byte, (ahead - wire) // 2)
+                step = byte
+                whole = self._whole
+                if f.shape in whole:
+                    half = (ahead - wire) // 2
+                    if half > step:
+                        step = half
+                else:
+                    whole.add(f.shape)
+                est = ahead - step
                 self._pace[f.shape] = est if est > 0 else 0
             elif looks == 1:
                 # the whole line at the first look with no pace to go by (the host came to it late, e.g. after the
                 # other drive's line failed and was drained): it may have been there for long, so t_done says
                 # nothing; start from the wire's lower bound, which the next line's first look then measures from
                 self._pace[f.shape] = wire
+                self._whole.discard(f.shape)
             else:
+                self._whole.discard(f.shape)
                 took = t_done - f.t_write_ns
                 if wake is not None and took > wake - f.t_write_ns + wire:
                     # longer after the first look than the whole line's bytes at the baud: the host or the drive

@@ -1,10 +1,10 @@
-"""Paced reading: a runner line (``quiet_s`` given) is first looked at as long after its write as the last line of
-the same shape took -- earlier after a line found whole at that look (a byte time, or half the excess over the
-line's bytes at the baud), so the estimate does not stay late -- then its replies are read as they come. Checked on
-a port whose replies arrive at the baud rate on a virtual clock: the same values as unpaced, fewer looks, not late
-for a reply as long as the last one, late by at most its shortfall for a shorter one, the whole of a longer one,
-garbled replies still reported at once, a line the host came to late or whose replies were held back does not make
-the lines after it late, and a pace far too late comes back within a few lines."""
+"""Paced reading: a runner line (``quiet_s`` given) is first looked at as long after its write as the last line of the
+same shape took -- earlier after a line found whole at that look (a byte time; after two such lines in a row, half
+the excess over the line's bytes at the baud), so the estimate does not stay late -- then its replies are read as
+they come. Checked on a port whose replies arrive at the baud rate on a virtual clock: the same values as unpaced,
+fewer looks, not late for a reply as long as the last one, late by at most its shortfall for a shorter one, the
+whole of a longer one, garbled replies still reported at once, a line the host came to late or whose replies were
+held back does not make the lines after it late, and a pace far too late comes back within a few lines."""
 
 from __future__ import annotations
 
@@ -230,18 +230,18 @@ def _late_ns(latencies_ns: list[int]) -> list[float]:
 def test_one_reply_held_back_does_not_make_the_next_lines_late():
     """One line's replies come 80 ms late (the other side stalled): that line is read when they come, and the
     lines after it are not first looked at 80 ms after their write -- the pace grows by at most the line's own
-    bytes at the baud -- and from the fifth after it on each is read within a byte time of its last byte."""
+    bytes at the baud -- and from the sixth after it on each is read within a byte time of its last byte."""
     late = _late_ns([300_000] * 4 + [80_000_000] + [300_000] * 12)
     assert 0 <= late[4] <= BYTE_NS + 1, late[4]
     wire_ns = len(REPLIES[0]) * BYTE_NS
     assert all(0 <= x <= wire_ns for x in late[5:]), late
-    assert all(x <= BYTE_NS + 1 for x in late[9:]), late
+    assert all(x <= BYTE_NS + 1 for x in late[10:]), late
 
 
 def test_a_pace_far_too_late_comes_back_within_a_few_lines():
     """A drive that took 40 ms per line for a while, then answers at once: the lines found whole at their first
-    look move it earlier by half its excess over the wire's bytes (not a byte time per line), so within eight
-    lines each is read within a byte time of its last byte again."""
+    look, one after another, move the pace earlier by half its excess over the wire's bytes (not a byte time per
+    line), so within eight lines each is read within a byte time of its last byte again."""
     late = _late_ns([40_000_000] * 4 + [300_000] * 14)
     assert late[4] > 20e6  # the first fast line is looked at about when the slow ones were done
     assert all(x <= BYTE_NS + 1 for x in late[12:]), late
