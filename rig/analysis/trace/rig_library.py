@@ -94,9 +94,9 @@ def second_order_angle_effects(lib: list[Candidate], model, phi: np.ndarray, dph
     second-order remainder, which on one speed the two-crank offset variant takes up (an added 1.5 deg on crank 1
     then reads about +0.2 / -0.2 deg more on the two cranks). Before any estimate (scoring) the columns are taken
     at the values that fit ``residual`` (the nominal residual) with them, without their bounds; the same residual
-    gives play on a crank whose torque never reverses a width of twice the offset, so the two stay one choice. ``reduce`` maps
-    full-rate stacked (channel-major) columns to fit rows; second derivatives by central differences of
-    ``step_rad``, per degree squared."""
+    gives play on a crank whose torque never reverses a width of twice the offset, so the two stay one choice.
+    ``reduce`` maps full-rate stacked (channel-major) columns to fit rows; second derivatives by central
+    differences of ``step_rad``, per degree squared."""
     deg = math.pi / 180.0
     h = step_rad
     st = lambda a: a.T.reshape(-1)
