@@ -1,5 +1,6 @@
 """Ragged runs of the simulated DAQ for the compiled-against-numpy pull tests: a rig with both drives jogging,
-a source on it with the compiled pull on or off, a run of ragged reads, and the comparison of two runs."""
+a source on it with the compiled pull on or off, a run of ragged reads, and the comparison of two runs; and the
+ragged pieces of plant rows a kernel test hands to one pull after another."""
 
 from __future__ import annotations
 
@@ -57,6 +58,18 @@ def ragged_run(rig, daq, jit, *, n_reads, seed, p_count, p_available, steps):
     src.close()
     rig.close()
     return out
+
+
+def ragged_pieces(rng, m: int, n_cover):
+    """Rows ``0 .. m-1`` in pieces of 1..8 (drawn from ``rng``), each with the samples it covers:
+    ``(first row, end row, first sample, end sample)``, ``n_cover(last row)`` the samples covered by the rows up to
+    it (never fewer than the pieces before covered)."""
+    j0, r0 = 0, 0
+    while r0 < m:
+        r1 = min(m, r0 + int(rng.integers(1, 9)))
+        j_end = max(j0, n_cover(r1 - 1))
+        yield r0, r1, j0, j_end
+        j0, r0 = j_end, r1
 
 
 def assert_runs_agree(new, ref) -> tuple[int, np.ndarray]:

@@ -18,7 +18,7 @@ from rig.model import RigModel
 from sim_backends import daq_kernel
 from sim_backends.coupled import CoupledPlant
 from sim_backends.daq_sim import SimDaqSource
-from tests.sim_core.daq_runs import assert_runs_agree, jogging_rig, ragged_run, source
+from tests.sim_core.daq_runs import assert_runs_agree, jogging_rig, ragged_pieces, ragged_run, source
 
 needs_jit = pytest.mark.skipif(not daq_kernel.available(), reason="numba missing or RIG_SIM_JIT=0")
 
@@ -142,13 +142,10 @@ def test_interp_samples_split_over_pulls_equals_one_pull_and_np_interp(m, seed, 
         return int(np.floor((last_row * period + delay) / dts + 1e-9)) + 1
 
     whole, _ = _interp(u, 0, period, 0, n_cover(m - 1), dts, delay, const)
-    state, parts, j0, r0 = daq_kernel.new_state(), [], 0, 0
-    while r0 < m:
-        r1 = min(m, r0 + int(rng.integers(1, 9)))
-        j_end = max(j0, n_cover(r1 - 1))
+    state, parts = daq_kernel.new_state(), []
+    for r0, r1, j0, j_end in ragged_pieces(rng, m, n_cover):
         out, state = _interp(u[r0:r1], r0, period, j0, j_end - j0, dts, delay, const, state=state)
         parts.append(out)
-        j0, r0 = j_end, r1
     split = np.concatenate(parts, axis=1)
     assert split.shape == whole.shape
     s = np.arange(whole.shape[1]) * dts - delay

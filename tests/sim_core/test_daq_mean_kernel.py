@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from sim_backends import daq_kernel
 from sim_backends.daq_sim import window_means
-from tests.sim_core.daq_runs import assert_runs_agree, jogging_rig, ragged_run
+from tests.sim_core.daq_runs import assert_runs_agree, jogging_rig, ragged_pieces, ragged_run
 
 needs_jit = pytest.mark.skipif(not daq_kernel.available(), reason="numba missing or RIG_SIM_JIT=0")
 
@@ -98,13 +98,10 @@ def test_mean_samples_split_over_pulls_equals_window_means(m, seed, delay_ns, dt
 
     n_all = max(0, n_cover(m - 1))
     whole = _mean(u, 0, period, 0, n_all, dts, delay, const, daq_kernel.new_state(rows_cap))
-    state, parts, j0, r0 = daq_kernel.new_state(rows_cap), [], 0, 0
-    while r0 < m:
-        r1 = min(m, r0 + int(rng.integers(1, 9)))
-        j_end = max(j0, n_cover(r1 - 1))
+    state, parts = daq_kernel.new_state(rows_cap), []
+    for r0, r1, j0, j_end in ragged_pieces(rng, m, n_cover):
         parts.append(_mean(u[r0:r1], r0, period, j0, j_end - j0, dts, delay, const, state))
         assert 1 <= state[0] <= rows_cap
-        j0, r0 = j_end, r1
     split = np.concatenate(parts, axis=1)
     assert split.shape == whole.shape == (6, n_all)
     if not n_all:
