@@ -8,7 +8,7 @@ configuration has passed here (docs/design.md, safety rules).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal, Optional
+from typing import Any, Literal, Optional, get_args
 
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator,
                       model_validator)
@@ -68,6 +68,9 @@ SERIAL_TIMEOUT_S = 0.5
 serve` on 2 cores at load 7-8 one line in 2500 took 203 ms (bench/serial_budget.py, docs/benchmarks.md); a silent drive
 is then found within 3 x 0.5 s (an idempotent telemetry line is tried three times), a lost port at once."""
 
+HomingMethodName = Literal["index", "home_switch", "home_then_index", "hard_stop", "none"]
+HOMING_METHODS: tuple[str, ...] = get_args(HomingMethodName)
+
 
 class HomingConfig(_Model):
     """How a drive finds its crank zero before a campaign (``rig run``, ``rig home``; docs/homing.md).
@@ -77,7 +80,7 @@ class HomingConfig(_Model):
     while the home input is active (the repeatable one); ``hard_stop``: a mechanical stop pressed at
     ``current_a``; ``none``: not homed (PX = 0 where the crank stands at start-up)."""
 
-    method: Literal["index", "home_switch", "home_then_index", "hard_stop", "none"] = "home_then_index"
+    method: HomingMethodName = "home_then_index"
     speed_deg_s: float = Field(-10.0, ge=-90.0, le=90.0,
                                description="crank speed while searching, deg/s; its sign is the direction")
     position_deg: float = Field(0.0, ge=-360.0, le=360.0,

@@ -9,8 +9,6 @@ import typer
 
 from rig.cli.common import EXIT_FAILED, console, fail, print_json
 
-METHODS = ("index", "home_switch", "home_then_index", "hard_stop")
-
 
 def register(app: typer.Typer) -> None:
     app.command("home")(home)
@@ -47,13 +45,14 @@ def home(
     from pydantic import ValidationError
 
     from rig.api.compose import load_rig_file
-    from rig.config import ConfigError
+    from rig.config import HOMING_METHODS, ConfigError
     from rig.runner.homing import home_rig, override
     from rig.runner.results import StartupError
     from rig.runner.session import SessionError, open_session
 
-    if method is not None and method not in METHODS:
-        fail(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    methods = [m for m in HOMING_METHODS if m != "none"]  # what --method may ask for
+    if method is not None and method not in methods:
+        fail(f"--method must be one of {', '.join(methods)}, got {method!r}")
     try:
         rig = load_rig_file(rig_file)
     except ConfigError as exc:
