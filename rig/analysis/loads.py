@@ -32,7 +32,8 @@ from scipy.interpolate import CubicSpline
 
 from drivers.fsm.processing import ProcessingError, bandpass, cycle_average, lowpass, section_average
 from drivers.fsm.transforms import AXES, BODY_CENTRE_M
-from rig.analysis.run_data import DamagedRunError, RunData, RunDataError, StepInfo, load_run, recording_parts
+from rig.analysis.run_data import (DamagedRunError, RunData, RunDataError, StepInfo, load_run, recorded_model_params,
+                                   recording_parts)
 
 
 class AnalysisError(ValueError):
@@ -289,27 +290,14 @@ def analyze_step(run: RunData, step: StepInfo, model, opts: AnalysisOptions, fil
                      speed_error_deg=speed, currents_a=currents, warnings=warnings)
 
 
-def model_params_path(run: RunData, params_path: str | Path | None, warnings: list[str]) -> str | Path | None:
-    """Where the nominal model comes from: ``--params``, else the rig's ``model_params`` when it exists here,
-    else None (the built-in model)."""
-    if params_path is not None:
-        return params_path
-    mp = run.rig.get("model_params")
-    if mp:
-        if Path(mp).exists():
-            return mp
-        warnings.append(f"the rig's model_params {mp} is not on this machine: using the default model "
-                        f"(give --params)")
-    return None
-
-
 def resolve_model(run: RunData, params_path: str | Path | None, warnings: list[str]):
-    """The nominal model: ``--params`` file, else the rig's ``model_params`` when it exists here, else defaults."""
+    """The nominal model and where it comes from: ``(RigModel, source)``, the ``--params`` file, else the rig's
+    ``model_params`` when it is on this machine, else the defaults (source None)."""
     from rig.model import ModelParamsError, RigModel, load_params
 
-    path = model_params_path(run, params_path, warnings)
+    path = params_path if params_path is not None else recorded_model_params(run.rig, warnings)
     try:
-        return RigModel(load_params(path)) if path is not None else RigModel()
+        return (RigModel(load_params(path)) if path is not None else RigModel()), path
     except (ModelParamsError, OSError) as exc:
         raise AnalysisError(f"model parameters {path}: {exc}") from None
 
@@ -374,8 +362,7 @@ def _analyze_one(path: Path, opts: AnalysisOptions, params_path, model) -> RunLo
     warnings = list(run.warnings)
     source: str | Path | None = "given"
     if model is None:
-        source = model_params_path(run, params_path, [])
-        model = resolve_model(run, params_path, warnings)
+        model, source = resolve_model(run, params_path, warnings)
     tare = run.tare_applied if opts.tare == "auto" else opts.tare == "applied"
     if not tare:
         warnings.append("no tare was applied to the recorded wrench: the means include the set-up's weight "

@@ -152,6 +152,19 @@ def _sorted_unique(t: np.ndarray, cols: dict[str, np.ndarray]) -> tuple[np.ndarr
     return t[keep], {k: np.asarray(v)[order][keep] for k, v in cols.items()}
 
 
+def recorded_model_params(rig: dict[str, Any], warnings: list[str]) -> str | None:
+    """The recorded rig config's (``rig``) ``model_params`` file when it is on this machine, else None (the
+    built-in model), with a warning added to ``warnings`` when the rig named one that is not here."""
+    mp = rig.get("model_params")
+    if not mp:
+        return None
+    if Path(mp).is_file():
+        return str(mp)
+    warnings.append(f"the recorded rig's model_params {mp} is not on this machine: using the default model "
+                    f"(give --params)")
+    return None
+
+
 class RunData:
     """A loaded run recording (see the module docstring)."""
 

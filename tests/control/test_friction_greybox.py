@@ -177,7 +177,7 @@ def test_written_parameters_are_what_analyze_and_trace_start_from(tmp_path):
     assert p.friction.smoothing_rad_s == pytest.approx(0.06) and p.friction.source == "test"
     run = SimpleNamespace(rig={"model_params": str(f)}, warnings=[])
     m_trace, src = model_for_recording(run)
-    m_analyze = resolve_model(run, None, [])
+    m_analyze, _ = resolve_model(run, None, [])
     for m in (m_trace, m_analyze):
         assert m.params.friction == p.friction
     assert src == str(f)

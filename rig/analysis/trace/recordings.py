@@ -41,16 +41,11 @@ MIN_STEP_SAMPLES = 60
 def model_for_recording(run):
     """The nominal model of a recording: the rig config's ``model_params`` file when it names one that exists,
     else the default parameters. Returns ``(RigModel, source)``."""
+    from rig.analysis.run_data import recorded_model_params
     from rig.model import RigModel, load_params
 
-    mp = run.rig.get("model_params")
-    if mp:
-        p = Path(mp)
-        if p.is_file():
-            return RigModel(load_params(p)), str(p)
-        run.warnings.append(f"model_params {mp} of the recorded rig config is not readable here: "
-                            f"using the default model parameters")
-    return RigModel(), "default"
+    path = recorded_model_params(run.rig, run.warnings)
+    return (RigModel(load_params(path)), path) if path is not None else (RigModel(), "default")
 
 
 def _grid(run, t0_ns: int, t1_ns: int) -> np.ndarray:
